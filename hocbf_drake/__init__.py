@@ -1,0 +1,27 @@
+"""hocbf_drake: High-Order Control Barrier Functions as Drake systems.
+
+W. Xiao and C. Belta, "High-Order Control Barrier Functions", IEEE Trans.
+Automatic Control 67(7), 2022.
+"""
+
+from hocbf_drake.barrier import HOCBF, HocbfRow
+from hocbf_drake.class_k import ClassK
+from hocbf_drake.clf import CLF
+from hocbf_drake.model import ControlAffineModel
+from hocbf_drake.qp import HocbfClfQp, QpResult, QpStatus
+from hocbf_drake.simulation import SimulationResult, simulate
+from hocbf_drake.systems.controller import InfeasibleQpError
+
+__all__ = [
+    "CLF",
+    "ClassK",
+    "ControlAffineModel",
+    "HOCBF",
+    "HocbfClfQp",
+    "HocbfRow",
+    "InfeasibleQpError",
+    "QpResult",
+    "QpStatus",
+    "SimulationResult",
+    "simulate",
+]

@@ -1,0 +1,204 @@
+"""High-order control barrier functions (Definition 7, 8).
+
+For a barrier `b(x, t)` of relative degree m, the chain is (eq. 10)
+
+    psi_0 = b,   psi_i = d/dt psi_{i-1} + alpha_i(psi_{i-1}),   i = 1..m-1,
+
+and the HOCBF constraint, linear in u, is (eq. 13, 18)
+
+    L_f psi_{m-1} + d/dt psi_{m-1} + L_g psi_{m-1} u + alpha_m(psi_{m-1}) >= 0,
+
+written here as the row `a . u + c >= 0` with `a = L_g L_f^{m-1} b`.
+
+Derivation happens once, at construction: the time derivatives of b along
+the drift are symbolic, and each alpha_i enters through placeholder symbols
+`A_ij = alpha_i^(j)(psi_{i-1})` whose time derivative is, by the chain rule,
+`A_i(j+1) * d/dt psi_{i-1}`. The row is compiled into one Python function
+that evaluates psi_0, the jet of alpha_1 at psi_0, psi_1, the jet of alpha_2,
+and so on: new penalties and powers are just new arguments.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.symbolic import ExpressionKind, Variable
+
+from hocbf_drake.class_k import ClassK, chain_parameter_names
+from hocbf_drake.compile import FunctionBuilder, as_expression, compile_expressions
+
+__all__ = ["HOCBF", "HocbfRow"]
+
+_VANISH_TOL = 1e-10
+
+
+@dataclass(frozen=True)
+class HocbfRow:
+    """The HOCBF constraint `a . u + c >= 0` at one state.
+
+    Attributes:
+        a: the q coefficients of u, `L_g L_f^{m-1} b`.
+        c: everything else: `L_f^m b + d^m b/dt^m + O(b) + alpha_m(psi_{m-1})`.
+        psi: the chain values psi_0 .. psi_{m-1} (psi_0 = b).
+    """
+
+    a: np.ndarray
+    c: float
+    psi: np.ndarray
+
+
+def _structurally_zero(e):
+    return e.get_kind() == ExpressionKind.Constant and float(e.Evaluate()) == 0.0
+
+
+class HOCBF:
+    """A high-order control barrier function on a ControlAffineModel.
+
+    Args:
+        model: the ControlAffineModel.
+        b: the barrier, an expression in the model's state, time and
+            parameters; the safe set is `b >= 0`.
+        class_k: one ClassK per order, alpha_1 .. alpha_m (m is found here).
+        name: the barrier's name (diagnostics, messages, ports).
+        state_samples: `(low, high)` arrays bounding the states on which the
+            relative degree is checked numerically (default +-10 on each).
+        seed: the seed of those samples.
+
+    Raises:
+        ValueError: b uses unknown variables; `L_g L_f^k b` vanishes for every
+            k < n (symbolically, or numerically on the samples); or
+            `len(class_k)` is not the relative degree.
+    """
+
+    def __init__(self, model, b, *, class_k, name="hocbf", state_samples=None, seed=0):
+        self.model = model
+        self.name = name
+        b = as_expression(b)
+        model.check_variables(b, f"the barrier {name!r}")
+        self.b = b
+        self._samples = _samples(model, state_samples, seed)
+        derivatives = [b]  # b_k = (L_f + d/dt)^k b
+        for k in range(model.num_states):
+            a = model.lie_g(derivatives[k])
+            if not self._vanishes(a):
+                break
+            derivatives.append(model.drift_derivative(derivatives[k]))
+        else:
+            raise ValueError(
+                f"the relative degree of the barrier {name!r} b = {b} was not found: "
+                f"L_g L_f^k b vanishes for every k = 0..{model.num_states - 1}"
+            )
+        self.relative_degree = m = k + 1
+        derivatives.append(model.drift_derivative(derivatives[m - 1]))
+        self.drift_derivatives = derivatives  # b, L_f b, ..., L_f^m b
+        self.control_coefficients = a  # L_g L_f^{m-1} b
+        class_k = list(class_k)
+        if len(class_k) != m:
+            raise ValueError(
+                f"the barrier {name!r} has relative degree {m} and needs {m} class-K "
+                f"functions, got {len(class_k)}: {class_k}"
+            )
+        for alpha in class_k:
+            if not isinstance(alpha, ClassK):
+                raise ValueError(f"class_k entries must be ClassK objects, got {alpha!r}")
+        self.class_k = class_k
+        self.class_k_parameter_names = chain_parameter_names(class_k)
+        self._offsets = np.cumsum([0] + [len(k.parameter_names) for k in class_k])
+        self.class_k_defaults = np.concatenate([k.defaults for k in class_k])
+        self.row_function = self._compile_row()
+
+    def _vanishes(self, coefficients):
+        if all(_structurally_zero(e) for e in coefficients):
+            return True
+        fn = compile_expressions(coefficients, self.model.argument_groups(), name="lg")
+        values = np.array([fn(*s) for s in self._samples])
+        values = values[np.all(np.isfinite(values), axis=1)]
+        return values.size > 0 and np.max(np.abs(values)) <= _VANISH_TOL
+
+    def _compile_row(self):
+        m, model = self.relative_degree, self.model
+        chain_vars = [Variable(n) for n in self.class_k_parameter_names]
+        # A[i][j] stands for alpha_{i+1}^(j)(psi_i), j = 0..m-1-i
+        A = [[Variable(f"alpha{i + 1}_d{j}") for j in range(m - i)] for i in range(m)]
+        psi = [self.b]
+        d_psi = []
+
+        def d_dt(h):  # d/dt along the drift, with the chain rule through A
+            total = model.drift_derivative(h)
+            for i in range(len(d_psi)):
+                for j in range(len(A[i]) - 1):
+                    partial = h.Differentiate(A[i][j])
+                    if not _structurally_zero(partial):
+                        total = total + partial * A[i][j + 1] * d_psi[i]
+            return total
+
+        builder = FunctionBuilder(self.name.replace(" ", "_") + "_row",
+                                  [*model.argument_groups(), chain_vars])
+        k_names = builder.compute([as_expression(v) for v in chain_vars])
+        for i in range(m):
+            (psi_name,) = builder.compute([psi[i]])
+            theta = k_names[self._offsets[i]:self._offsets[i + 1]]
+            builder.call(self.class_k[i].jet(m - 1 - i), [psi_name, *theta], A[i])
+            d_psi.append(d_dt(psi[i]))
+            if i + 1 < m:
+                psi.append(d_psi[i] + A[i][0])  # eq. (10)
+        c = d_psi[m - 1] + A[m - 1][0]  # eq. (13) without the u term
+        self.psi_count = m
+        return builder.build(builder.compute([*psi, c, *self.control_coefficients]))
+
+    def check_class_k_parameters(self, values):
+        """Validates a flat vector (p1, q1, p2, q2, ...); returns it as floats."""
+        values = np.asarray(values, dtype=float).reshape(-1)
+        if values.size != self._offsets[-1]:
+            raise ValueError(
+                f"the barrier {self.name!r} takes {self._offsets[-1]} class-K parameters "
+                f"{self.class_k_parameter_names}, got {values.size}: {values.tolist()}"
+            )
+        for i, alpha in enumerate(self.class_k):
+            alpha.check_parameters(values[self._offsets[i]:self._offsets[i + 1]])
+        return values
+
+    def evaluate(self, x, t=0.0, parameters=None, class_k_parameters=None):
+        """The row `a . u + c >= 0` and the chain values at one state.
+
+        Args:
+            x: the state (n values).
+            t: the time (used by time-varying barriers).
+            parameters: the model's run-time parameters, a dict
+                `{group: values}` or one flat vector in group order.
+            class_k_parameters: flat (p1, q1, p2, q2, ...); default: as built.
+
+        Returns:
+            A HocbfRow.
+        """
+        k = (self.class_k_defaults if class_k_parameters is None
+             else self.check_class_k_parameters(class_k_parameters))
+        out = self.row_function(*self.model.numeric_arguments(x, t, parameters), k.tolist())
+        m = self.relative_degree
+        return HocbfRow(a=np.array(out[m + 1:]), c=out[m], psi=np.array(out[:m]))
+
+    def check_initial_state(self, x, t=0.0, parameters=None, class_k_parameters=None):
+        """Raises ValueError unless x lies in C_1 ∩ ... ∩ C_m (all psi_i >= 0)."""
+        psi = self.evaluate(x, t, parameters, class_k_parameters).psi
+        bad = np.flatnonzero(~(psi >= 0.0))
+        if bad.size:
+            i = bad[0]
+            raise ValueError(
+                f"the initial state x={np.asarray(x).tolist()} is outside C_{i + 1} of "
+                f"the barrier {self.name!r}: psi_{i} = {float(psi[i])!r} < 0"
+            )
+
+
+def _samples(model, state_samples, seed, count=64):
+    rng = np.random.default_rng(seed)
+    n = model.num_states
+    low, high = (np.full(n, -10.0), np.full(n, 10.0)) if state_samples is None else (
+        np.broadcast_to(np.asarray(s, dtype=float), (n,)) for s in state_samples)
+    has_time = model.time is not None
+    out = []
+    for _ in range(count):
+        x = rng.uniform(low, high).tolist()
+        t = [float(rng.uniform(0.0, 10.0))] if has_time else []
+        p = rng.uniform(-10.0, 10.0, model.parameter_variables.size).tolist()
+        out.append((x, t, p))
+    return out
+

@@ -1,0 +1,98 @@
+"""The closed loop: plant, HOCBF-CLF controller, parameter sources, loggers."""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput, VectorLogSink
+
+from hocbf_drake.systems.controller import HocbfClfController
+from hocbf_drake.systems.plant import ControlAffinePlant
+
+__all__ = ["ClosedLoop", "make_closed_loop_diagram"]
+
+
+@dataclass
+class ClosedLoop:
+    """A built closed-loop Diagram and handles to its parts.
+
+    Attributes:
+        diagram: the Diagram.
+        plant: the ControlAffinePlant.
+        controller: the HocbfClfController.
+        state_logger, control_logger, diagnostics_logger: VectorLogSinks
+            sampling every dt.
+        parameter_sources: {group: ConstantVectorSource} for the run-time
+            parameter groups given values at build time.
+    """
+
+    diagram: Diagram
+    plant: ControlAffinePlant
+    controller: HocbfClfController
+    state_logger: VectorLogSink
+    control_logger: VectorLogSink
+    diagnostics_logger: VectorLogSink
+    parameter_sources: dict = field(default_factory=dict)
+    plant_parameters: np.ndarray | None = None
+
+    def set_initial_state(self, context, x):
+        """Sets the plant state (and its parameters) in a root context of `diagram`."""
+        plant_context = self.plant.GetMyMutableContextFromRoot(context)
+        self.plant.set_state(plant_context, x)
+        if self.plant_parameters is not None:
+            self.plant.set_parameters(plant_context, self.plant_parameters)
+
+
+def make_closed_loop_diagram(*, controller, parameter_values=None, name="closed_loop"):
+    """Wires a ControlAffinePlant of the controller's model to the controller.
+
+    Args:
+        controller: a HocbfClfController.
+        parameter_values: {group: values} for run-time parameter groups held
+            constant (ConstantVectorSource); groups not given here become
+            inputs of the Diagram, named after the group. The plant uses the
+            same values when its f or g depend on parameters.
+        name: the Diagram's name.
+
+    Returns:
+        A ClosedLoop.
+    """
+    model = controller.model
+    parameter_values = dict(parameter_values or {})
+    unknown = set(parameter_values) - set(model.parameters)
+    if unknown:
+        raise ValueError(f"unknown parameter group(s) {sorted(unknown)}; "
+                         f"the model has {list(model.parameters)}")
+    builder = DiagramBuilder()
+    plant = builder.AddSystem(ControlAffinePlant(model=model))
+    builder.AddSystem(controller)
+    builder.Connect(plant.get_state_output_port(), controller.get_state_input_port())
+    builder.Connect(controller.get_control_output_port(), plant.get_control_input_port())
+    sources = {}
+    for group, variables in model.parameters.items():
+        port = controller.get_parameter_input_port(group)
+        if group in parameter_values:
+            value = np.asarray(parameter_values[group], dtype=float).reshape(-1)
+            if value.size != variables.size:
+                raise ValueError(f"parameter group {group!r} has {variables.size} entries, "
+                                 f"got {value.tolist()}")
+            sources[group] = builder.AddNamedSystem(group, ConstantVectorSource(value))
+            builder.Connect(sources[group].get_output_port(), port)
+        else:
+            builder.ExportInput(port, group)
+    if controller.uses_nominal_control:
+        builder.ExportInput(controller.get_nominal_control_input_port(), "nominal_control")
+    dt = controller.dt
+    loggers = [LogVectorOutput(port, builder, publish_period=dt) for port in (
+        plant.get_state_output_port(), controller.get_control_output_port(),
+        controller.get_diagnostics_output_port())]
+    for logger, label in zip(loggers, ("state_logger", "control_logger", "diagnostics_logger")):
+        logger.set_name(label)
+    diagram = builder.Build()
+    diagram.set_name(name)
+    plant_parameters = None
+    if model.parameter_variables.size and set(parameter_values) == set(model.parameters):
+        plant_parameters = np.concatenate(  # the plant sees the controller's values
+            [np.asarray(parameter_values[g], dtype=float).reshape(-1) for g in model.parameters])
+    return ClosedLoop(diagram, plant, controller, *loggers, parameter_sources=sources,
+                      plant_parameters=plant_parameters)

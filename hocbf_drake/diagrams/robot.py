@@ -1,0 +1,113 @@
+"""The unicycle robot: model, obstacle and speed HOCBFs, heading and speed CLFs.
+
+Paper Section V-B: `xdot = v cos(theta)`, `ydot = v sin(theta)`,
+`thetadot = u1`, `vdot = u2`; state (x, y, theta, v), control (u1, u2) =
+(turn rate, acceleration). Obstacles and the destination are run-time
+parameters: groups "obstacles" (xo_i, yo_i, r_i for each obstacle slot) and
+"destination" (xd, yd).
+"""
+
+import numpy as np
+from pydrake.symbolic import Variable, atan, cos, sin, sqrt
+
+from hocbf_drake.barrier import HOCBF
+from hocbf_drake.class_k import ClassK
+from hocbf_drake.clf import CLF
+from hocbf_drake.diagrams.closed_loop import make_closed_loop_diagram
+from hocbf_drake.model import ControlAffineModel
+from hocbf_drake.systems.controller import HocbfClfController
+
+__all__ = [
+    "BARRIER_FORMS",
+    "heading_clf",
+    "make_robot_diagram",
+    "obstacle_hocbf",
+    "speed_clf",
+    "speed_hocbfs",
+    "unicycle_model",
+]
+
+BARRIER_FORMS = ("squared", "distance")
+
+
+def unicycle_model(*, num_obstacles=1, u_min=(-0.2, -0.5), u_max=(0.2, 0.5)):
+    """The unicycle ControlAffineModel with obstacle and destination parameters."""
+    if int(num_obstacles) != num_obstacles or num_obstacles < 0:
+        raise ValueError(f"num_obstacles={num_obstacles!r} must be a whole number >= 0")
+    x, y, theta, v = (Variable(n) for n in ("x", "y", "theta", "v"))
+    obstacles = [Variable(f"{n}{i}") for i in range(int(num_obstacles))
+                 for n in ("xo", "yo", "r")]
+    destination = [Variable("xd"), Variable("yd")]
+    return ControlAffineModel(
+        state=[x, y, theta, v],
+        f=[v * cos(theta), v * sin(theta), 0.0, 0.0],
+        g=[[0.0, 0.0], [0.0, 0.0], [1.0, 0.0], [0.0, 1.0]],
+        u_min=u_min, u_max=u_max,
+        parameters={"obstacles": obstacles, "destination": destination},
+        name="unicycle")
+
+
+def obstacle_hocbf(model, index, *, class_k, form="squared", name=None):
+    """The obstacle barrier of slot `index`, m = 2.
+
+    form "squared": `b = (x - xo)^2 + (y - yo)^2 - r^2` (the paper's text);
+    form "distance": `b = sqrt((x - xo)^2 + (y - yo)^2) - r` (the authors' code).
+    """
+    if form not in BARRIER_FORMS:
+        raise ValueError(f"form={form!r} must be one of {BARRIER_FORMS}")
+    x, y = model.state[0], model.state[1]
+    xo, yo, r = model.parameters["obstacles"][3 * index:3 * index + 3]
+    squared = (x - xo) ** 2 + (y - yo) ** 2
+    b = squared - r**2 if form == "squared" else sqrt(squared) - r
+    return HOCBF(model, b, class_k=class_k, name=name or f"obstacle_{index}")
+
+
+def speed_hocbfs(model, *, v_min=0.0, v_max=2.0, p=1.0):
+    """`v_max - v >= 0` and `v - v_min >= 0`, relative degree 1, linear class-K."""
+    v = model.state[3]
+    return [HOCBF(model, v_max - v, class_k=[ClassK.linear(p)], name="speed_max"),
+            HOCBF(model, v - v_min, class_k=[ClassK.linear(p)], name="speed_min")]
+
+
+def heading_clf(model, *, rate=10.0, slack_weight=1.0):
+    """`V1 = (theta - atan((yd - y) / (xd - x)))^2` (paper Section V-B)."""
+    x, y, theta = model.state[:3]
+    xd, yd = model.parameters["destination"]
+    return CLF(model, (theta - atan((yd - y) / (xd - x))) ** 2, rate=rate,
+               slack_weight=slack_weight, name="heading")
+
+
+def speed_clf(model, *, vd=2.0, rate=10.0, slack_weight=1.0):
+    """`V2 = (v - vd)^2`."""
+    return CLF(model, (model.state[3] - vd) ** 2, rate=rate, slack_weight=slack_weight,
+               name="speed")
+
+
+def make_robot_diagram(config, *, infeasibility_policy="stop"):
+    """The navigation closed loop for a RobotConfig (any object with its fields).
+
+    The controller carries the obstacle HOCBF (centre and radius from the
+    "obstacles" source), the two speed HOCBFs, the heading and speed CLFs
+    (destination from the "destination" source) and the control bound.
+
+    Returns:
+        A ClosedLoop.
+    """
+    u2_min = -config.u2_max if config.u2_lower_bound else -np.inf
+    model = unicycle_model(num_obstacles=1, u_min=(-config.u1_max, u2_min),
+                           u_max=(config.u1_max, config.u2_max))
+    p1, p2, q1, q2 = config.class_k_parameters
+    obstacle = obstacle_hocbf(model, 0, form=config.barrier_form, name="obstacle",
+                              class_k=[ClassK.power(p1, q1), ClassK.power(p2, q2)])
+    heading_rate, speed_rate = config.clf_rates
+    heading_weight, speed_weight = config.slack_weights
+    controller = HocbfClfController(
+        model=model,
+        hocbfs=[obstacle, *speed_hocbfs(model, v_min=config.v_min, v_max=config.v_max)],
+        clfs=[heading_clf(model, rate=heading_rate, slack_weight=heading_weight),
+              speed_clf(model, vd=config.vd, rate=speed_rate, slack_weight=speed_weight)],
+        dt=config.dt, infeasibility_policy=infeasibility_policy)
+    return make_closed_loop_diagram(
+        controller=controller, name="robot",
+        parameter_values={"obstacles": [*config.obstacle, config.radius],
+                          "destination": config.destination})

@@ -1,0 +1,218 @@
+"""The control-affine model `xdot = f(x, t) + g(x, t) u` with bounds on u (eq. 2)."""
+
+import numpy as np
+from pydrake.symbolic import Jacobian, Variable, Variables
+
+from hocbf_drake.compile import as_expression
+
+__all__ = ["ControlAffineModel"]
+
+
+def _as_variables(values, what):
+    variables = list(np.asarray(values, dtype=object).reshape(-1))
+    for v in variables:
+        if not isinstance(v, Variable):
+            raise ValueError(f"{what} must hold symbolic Variables, got {v!r}")
+    ids = [v.get_id() for v in variables]
+    if len(set(ids)) != len(ids):
+        raise ValueError(f"{what} repeats a variable: {variables}")
+    return np.array(variables, dtype=object)
+
+
+def _dot(a, b):
+    """Sum of products of two sequences of Expressions (numpy warns on object matmul)."""
+    total = as_expression(0.0)
+    for x, y in zip(a, b, strict=True):
+        total += x * y
+    return total
+
+
+def _as_expressions(values):
+    return np.vectorize(as_expression, otypes=[object])(np.asarray(values, dtype=object))
+
+
+class ControlAffineModel:
+    """A control-affine system over `pydrake.symbolic` variables.
+
+    Args:
+        state: the n state Variables.
+        f: the drift, n expressions in state, time and parameters.
+        g: the n x q input matrix, expressions in state, time and parameters.
+        u_min: the q lower control bounds (-inf where unbounded; default all).
+        u_max: the q upper control bounds (+inf where unbounded; default all).
+        time: the Variable standing for time, if f, g or a barrier uses it.
+        parameters: run-time parameters, a dict `{group name: Variables}`
+            (one input port per group on the controller), e.g.
+            `{"obstacle": [xo, yo, r]}`. Their values arrive at run time, so
+            one symbolic derivation serves every value.
+        name: a name used in messages and system names.
+
+    Raises:
+        ValueError: shapes disagree, a bound is NaN or u_min > u_max, or f or
+            g uses a variable that is not a state, time or parameter variable
+            (a control variable there means the model is not control affine).
+    """
+
+    def __init__(self, *, state, f, g, u_min=None, u_max=None, time=None,
+                 parameters=None, name="model"):
+        self.name = name
+        self.state = _as_variables(state, "state")
+        n = self.state.size
+        self.f = _as_expressions(f).reshape(-1)
+        if self.f.size != n:
+            raise ValueError(f"f has {self.f.size} entries but the state has {n}")
+        g = _as_expressions(g)
+        if g.ndim == 1 and g.size == n:  # one control: g given as a column
+            g = g.reshape(n, 1)
+        if g.ndim != 2 or g.shape[0] != n or g.shape[1] == 0:
+            raise ValueError(f"g must be {n} x q with q >= 1, got shape {np.shape(g)}")
+        self.g = g
+        q = g.shape[1]
+        self.u_min = self._bound(u_min, -np.inf, q, "u_min")
+        self.u_max = self._bound(u_max, np.inf, q, "u_max")
+        bad = np.flatnonzero(self.u_min > self.u_max)
+        if bad.size:
+            i = bad[0]
+            raise ValueError(
+                f"u_min[{i}]={float(self.u_min[i])!r} exceeds u_max[{i}]={float(self.u_max[i])!r}"
+            )
+        if time is not None and not isinstance(time, Variable):
+            raise ValueError(f"time must be a symbolic Variable or None, got {time!r}")
+        self.time = time
+        if parameters is None:
+            parameters = {}
+        if not isinstance(parameters, dict):
+            raise ValueError(
+                f"parameters must be a dict {{group name: Variables}}, got {parameters!r}"
+            )
+        self.parameters = {
+            str(k): _as_variables(v, f"parameters[{k!r}]") for k, v in parameters.items()
+        }
+        self.parameter_variables = np.array(
+            [v for group in self.parameters.values() for v in group], dtype=object
+        )
+        _as_variables(self.known_variables(), "the state, time and parameters together")
+        for label, exprs in (("f", self.f), ("g", self.g)):
+            for index, e in np.ndenumerate(exprs):
+                self.check_variables(e, f"{label}{list(index)}")
+
+    @staticmethod
+    def _bound(value, default, q, label):
+        if value is None:
+            return np.full(q, default)
+        arr = np.asarray(value, dtype=float).reshape(-1)
+        if arr.size == 1:
+            arr = np.full(q, arr[0])
+        if arr.size != q:
+            raise ValueError(f"{label} has {arr.size} entries but there are {q} controls")
+        if np.isnan(arr).any():
+            raise ValueError(f"{label}={arr.tolist()} contains NaN")
+        return arr
+
+    @classmethod
+    def from_dynamics(cls, *, state, control, dynamics, **kwargs):
+        """Splits `xdot = dynamics(x, u)` into f and g, checking it is affine in u.
+
+        Args:
+            state: the n state Variables.
+            control: the q control Variables.
+            dynamics: n expressions in state, control, time and parameters.
+            **kwargs: the other arguments of the constructor.
+
+        Raises:
+            ValueError: an entry of dynamics is not affine in the control.
+        """
+        control = _as_variables(control, "control")
+        dynamics = _as_expressions(dynamics).reshape(-1)
+        g = Jacobian(dynamics, control)
+        for (i, j), entry in np.ndenumerate(g):
+            used = entry.GetVariables()
+            for u in control:
+                if used.include(u):
+                    raise ValueError(
+                        f"the model is not control affine: d(xdot[{i}])/d({control[j]}) "
+                        f"= {entry} depends on the control {u}"
+                    )
+        zero = {u: 0.0 for u in control}
+        f = [e.Substitute(zero) for e in dynamics]
+        return cls(state=state, f=f, g=g, **kwargs)
+
+    @property
+    def num_states(self):
+        return self.state.size
+
+    @property
+    def num_controls(self):
+        return self.g.shape[1]
+
+    def known_variables(self):
+        """State, then time (if any), then parameters: every variable allowed."""
+        extra = [self.time] if self.time is not None else []
+        return [*self.state, *extra, *self.parameter_variables]
+
+    def check_variables(self, expression, label):
+        """Raises ValueError if `expression` uses a variable the model lacks."""
+        known = Variables(self.known_variables())
+        for v in as_expression(expression).GetVariables():
+            if not known.include(v):
+                raise ValueError(
+                    f"{label} = {expression} uses {v}, which is not a state, time "
+                    f"or parameter variable of the model {self.name!r}"
+                )
+
+    def drift_derivative(self, h):
+        """`L_f h + dh/dt`: the time derivative of h along the drift."""
+        h = as_expression(h)
+        d = _dot(Jacobian([h], self.state)[0], self.f)
+        if self.time is not None:
+            d = d + h.Differentiate(self.time)
+        return d
+
+    def lie_g(self, h):
+        """`L_g h`: the q coefficients of u in the time derivative of h."""
+        gradient = Jacobian([as_expression(h)], self.state)[0]
+        return np.array([_dot(gradient, column) for column in self.g.T], dtype=object)
+
+    def dynamics(self, control):
+        """`f + g u` as expressions, for the q control Variables given."""
+        return np.array([fi + _dot(gi, control) for fi, gi in zip(self.f, self.g)], dtype=object)
+
+    def argument_groups(self):
+        """Variable groups of compiled functions: state, time, parameters."""
+        return [list(self.state), [self.time] if self.time is not None else [],
+                list(self.parameter_variables)]
+
+    def numeric_arguments(self, x, t=0.0, parameters=None):
+        """Validated float lists (state, time, parameters) for compiled functions.
+
+        Args:
+            x: the state, n values.
+            t: the time.
+            parameters: a dict `{group: values}` or one flat vector in group order.
+        """
+        x = np.asarray(x, dtype=float).reshape(-1)
+        if x.size != self.num_states:
+            raise ValueError(f"the state has {self.num_states} entries, got {x.size}: {x.tolist()}")
+        if isinstance(parameters, dict):
+            unknown = set(parameters) - set(self.parameters)
+            if unknown:
+                raise ValueError(f"unknown parameter group(s) {sorted(unknown)}; "
+                                 f"the model has {list(self.parameters)}")
+            missing = set(self.parameters) - set(parameters)
+            if missing:
+                raise ValueError(f"missing parameter group(s) {sorted(missing)}")
+            values = []
+            for group, variables in self.parameters.items():
+                v = np.asarray(parameters[group], dtype=float).reshape(-1)
+                if v.size != variables.size:
+                    raise ValueError(f"parameter group {group!r} has {variables.size} "
+                                     f"entries, got {v.size}: {v.tolist()}")
+                values.extend(v.tolist())
+        else:
+            values = [] if parameters is None else np.asarray(
+                parameters, dtype=float).reshape(-1).tolist()
+            if len(values) != self.parameter_variables.size:
+                raise ValueError(f"the model has {self.parameter_variables.size} parameters "
+                                 f"{[str(v) for v in self.parameter_variables]}, got {values}")
+        times = [float(t)] if self.time is not None else []
+        return x.tolist(), times, values

@@ -1,0 +1,1 @@
+"""The paper's case studies as config dataclasses and run functions."""

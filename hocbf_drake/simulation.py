@@ -1,0 +1,142 @@
+"""Run a ClosedLoop with Drake's Simulator and collect its samples per QP step."""
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+
+from hocbf_drake.qp import QpStatus
+from hocbf_drake.systems.controller import InfeasibleQpError
+
+__all__ = ["SimulationResult", "simulate"]
+
+
+@dataclass
+class SimulationResult:
+    """The samples of one closed-loop run, one column or row per QP step t_k.
+
+    Every array is aligned on the QP sample times: `x[k]` is the state the
+    QP at `t[k]` saw, `u[k]` the control it returned (held on [t_k, t_k+dt)),
+    `psi[:, k]` the chain at `x[k]`.
+
+    Attributes:
+        t: (N,) QP sample times.
+        x: (N, n) states at those times.
+        u: (N, q) controls.
+        b: (N,) the selected barrier's value, psi_0.
+        psi: (m, N) the selected barrier's chain, row i = psi_i.
+        active: (N,) True where the selected barrier's row was active.
+        status: (N,) QpStatus values.
+        held: (N,) True where the control was held (policy "hold").
+        slacks: (N, number of CLFs).
+        psi_all: {HOCBF name: (m, N)} for every barrier.
+        active_all: {HOCBF name: (N,)} for every barrier.
+        feasible: False if any QP failed.
+        infeasible_time: the time of the first failed QP, or None.
+        message: the controller's message for that QP, or "".
+        t_final, x_final: the end of the run and the state there.
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    b: np.ndarray
+    psi: np.ndarray
+    active: np.ndarray
+    status: np.ndarray
+    held: np.ndarray
+    slacks: np.ndarray
+    psi_all: dict
+    active_all: dict
+    feasible: bool
+    infeasible_time: float | None
+    message: str
+    t_final: float
+    x_final: np.ndarray
+
+
+def simulate(loop, *, x0, duration, barrier=None, context=None, simulator=None):
+    """Simulates a ClosedLoop from x0 for `duration` seconds.
+
+    Args:
+        loop: a ClosedLoop (from make_closed_loop_diagram or a case study).
+        x0: the initial state.
+        duration: the simulated time, > 0.
+        barrier: the HOCBF whose b, psi, active fill the top-level fields
+            (default: the first).
+        context: a root context of loop.diagram to use (reset here: time 0,
+            default state, new logs); parameters set in it are kept.
+        simulator: a Simulator of loop.diagram to reuse.
+
+    Returns:
+        A SimulationResult. A failed QP under policy "stop" ends the run:
+        `feasible` is False and the samples stop before it.
+    """
+    if not (np.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration={duration!r} must be finite and > 0")
+    controller = loop.controller
+    names = [h.name for h in controller.hocbfs]
+    barrier = barrier or names[0]
+    if barrier not in names:
+        raise ValueError(f"no HOCBF named {barrier!r}; have {names}")
+    if simulator is None:
+        simulator = Simulator(loop.diagram, context) if context is not None else Simulator(
+            loop.diagram)
+    context = simulator.get_mutable_context()
+    fresh = loop.diagram.CreateDefaultContext()  # time 0, default state
+    fresh.get_mutable_parameters().SetFrom(context.get_parameters())
+    context.SetTimeStateAndParametersFrom(fresh)
+    loop.set_initial_state(context, x0)
+    for logger in (loop.state_logger, loop.control_logger, loop.diagnostics_logger):
+        logger.FindMutableLog(context).Clear()
+    error = None
+    try:
+        simulator.Initialize()
+        simulator.AdvanceTo(duration)
+    except InfeasibleQpError as e:
+        error = e
+    return _collect(loop, context, barrier, error)
+
+
+def _collect(loop, context, barrier, error):
+    layout = loop.controller.layout
+    states = loop.state_logger.FindLog(context)
+    controls = loop.control_logger.FindLog(context).data()
+    diagnostics = loop.diagnostics_logger.FindLog(context).data()
+    # A log at t_k is published before the QP at t_k runs, so the QP of t_k
+    # appears in a later column: match QP results to states by their time stamp.
+    column = {}
+    for j in range(diagnostics.shape[1]):
+        column[diagnostics[layout.time, j]] = j
+    times = states.sample_times()
+    keep = [k for k, t in enumerate(times) if t in column]
+    cols = [column[times[k]] for k in keep]
+    diag = diagnostics[:, cols]
+    psi_all = {h.name: diag[layout.psi[h.name]] for h in loop.controller.hocbfs}
+    active_all = {h.name: diag[layout.active[h.name]].astype(bool)
+                  for h in loop.controller.hocbfs}
+    status = diag[layout.status].astype(int)
+    t_final = context.get_time()
+    x_final = loop.plant.get_state_output_port().Eval(
+        loop.plant.GetMyContextFromRoot(context)).copy()
+    failed = np.flatnonzero(status != QpStatus.SOLVED)
+    infeasible_time = error.time if error else (float(times[keep][failed[0]])
+                                                if failed.size else None)
+    return SimulationResult(
+        t=times[keep],
+        x=states.data()[:, keep].T.copy(),
+        u=controls[:, cols].T.copy(),
+        b=psi_all[barrier][0].copy(),
+        psi=psi_all[barrier].copy(),
+        active=active_all[barrier].copy(),
+        status=status,
+        held=diag[layout.held].astype(bool),
+        slacks=diag[[layout.slack[c.name] for c in loop.controller.clfs]].T.copy(),
+        psi_all=psi_all,
+        active_all=active_all,
+        feasible=error is None and failed.size == 0,
+        infeasible_time=infeasible_time,
+        message=str(error) if error else "",
+        t_final=t_final,
+        x_final=x_final,
+    )

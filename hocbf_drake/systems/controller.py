@@ -1,0 +1,322 @@
+"""The HOCBF-CLF QP controller: a QP solved at every zero-order-hold step."""
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from hocbf_drake.qp import HocbfClfQp, QpStatus
+
+__all__ = ["Diagnostics", "DiagnosticsLayout", "HocbfClfController", "InfeasibleQpError"]
+
+
+class InfeasibleQpError(RuntimeError):
+    """The controller's QP had no solution (policy "stop").
+
+    Attributes:
+        time: the sample time of the QP.
+        state: the state the QP was solved at.
+        status: the QpStatus.
+        conflicts: a list of sentences naming the constraints in conflict.
+    """
+
+    def __init__(self, message, *, time, state, status, conflicts):
+        super().__init__(message)
+        self.time = time
+        self.state = state
+        self.status = status
+        self.conflicts = conflicts
+
+
+@dataclass(frozen=True)
+class Diagnostics:
+    """One sample of the `diagnostics` port, unpacked.
+
+    Attributes:
+        time: the sample time of the QP these values belong to.
+        status: the QpStatus of that QP.
+        held: True if the control is the last good one, held (policy "hold").
+        slacks: {CLF name: slack delta}.
+        psi: {HOCBF name: array psi_0..psi_{m-1}}.
+        active: {HOCBF name: True where its row holds with equality}.
+    """
+
+    time: float
+    status: QpStatus
+    held: bool
+    slacks: dict
+    psi: dict
+    active: dict
+
+
+class DiagnosticsLayout:
+    """Where each value sits in the `diagnostics` vector.
+
+    The vector is `[time, status, held, slacks..., psi of each HOCBF...,
+    active flag of each HOCBF...]`; use the slices here (or `unpack`) rather
+    than raw indices.
+    """
+
+    def __init__(self, hocbfs, clfs):
+        self.time = 0
+        self.status = 1
+        self.held = 2
+        start = 3
+        self.slack = {clf.name: start + j for j, clf in enumerate(clfs)}
+        start += len(clfs)
+        self.psi = {}
+        for h in hocbfs:
+            self.psi[h.name] = slice(start, start + h.relative_degree)
+            start += h.relative_degree
+        self.active = {h.name: start + i for i, h in enumerate(hocbfs)}
+        self.size = start + len(hocbfs)
+
+    def unpack(self, vector):
+        """A Diagnostics from one diagnostics vector."""
+        v = np.asarray(vector, dtype=float)
+        return Diagnostics(
+            time=float(v[self.time]),
+            status=QpStatus(int(v[self.status])),
+            held=bool(v[self.held]),
+            slacks={k: float(v[i]) for k, i in self.slack.items()},
+            psi={k: v[s].copy() for k, s in self.psi.items()},
+            active={k: bool(v[i]) for k, i in self.active.items()},
+        )
+
+
+class HocbfClfController(LeafSystem):
+    """Solves the HOCBF-CLF QP (eq. 20) every dt and holds u in between.
+
+    .. pydrake_system::
+
+        name: HocbfClfController
+        input_ports:
+        - state
+        - <one port per run-time parameter group of the model>
+        - nominal_control (only with use_nominal_control=True)
+        output_ports:
+        - control
+        - diagnostics
+
+    The QP is solved in a periodic discrete update (period dt, first at
+    t = 0) and in an initialization event, so the first output is already a
+    solution; `control` and `diagnostics` are discrete state (no direct
+    feedthrough). The class-K parameters of each HOCBF are numeric
+    parameters of the Context (`set_class_k_parameters`), so one controller
+    serves any penalties and powers.
+
+    Args:
+        model: the ControlAffineModel.
+        hocbfs: the HOCBF objects (rows `a . u + c >= 0`).
+        clfs: the CLF objects (relaxed rows, one slack each).
+        dt: the sample period, > 0.
+        control_weight: H in the cost `u^T H u` (default identity).
+        use_nominal_control: declare a `nominal_control` input; the cost
+            becomes `(u - u_nom)^T H (u - u_nom)` (a safety filter).
+        infeasibility_policy: "stop" raises InfeasibleQpError from the
+            Simulator, naming the time, state and conflicting constraints;
+            "hold" keeps the last control and flags it on `diagnostics`.
+        check_initial_state: at initialization, raise ValueError unless the
+            state lies in C_1 ∩ ... ∩ C_m of every HOCBF.
+        solver: the QP solver, "osqp" or "clarabel" (see HocbfClfQp).
+        fallback: the solver tried when the first fails ("clarabel", "osqp", None).
+
+    Raises:
+        ValueError: bad dt, policy, duplicate names, or barriers of another model.
+    """
+
+    def __init__(self, *, model, hocbfs, clfs=(), dt, control_weight=None,
+                 use_nominal_control=False, infeasibility_policy="stop",
+                 check_initial_state=True, solver="osqp", fallback="clarabel"):
+        super().__init__()
+        hocbfs, clfs = list(hocbfs), list(clfs)
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt={dt!r} must be finite and > 0")
+        if infeasibility_policy not in ("stop", "hold"):
+            raise ValueError(
+                f"infeasibility_policy={infeasibility_policy!r} must be 'stop' or 'hold'")
+        names = [c.name for c in hocbfs + clfs]
+        if len(set(names)) != len(names):
+            raise ValueError(f"HOCBF and CLF names must be unique, got {names}")
+        for c in hocbfs + clfs:
+            if c.model is not model:
+                raise ValueError(f"{c.name!r} was built on another model than {model.name!r}")
+        self._model = model
+        self._hocbfs = hocbfs
+        self._clfs = clfs
+        self._dt = float(dt)
+        self._policy = infeasibility_policy
+        self._check_initial = check_initial_state
+        q = model.num_controls
+        self._qp = HocbfClfQp(
+            num_controls=q, num_barriers=len(hocbfs),
+            slack_weights=[c.slack_weight for c in clfs],
+            u_min=model.u_min, u_max=model.u_max, control_weight=control_weight,
+            solver=solver, fallback=fallback)
+        self.layout = DiagnosticsLayout(hocbfs, clfs)
+
+        self._state_port = self.DeclareVectorInputPort("state", model.num_states)
+        self._parameter_ports = [self.DeclareVectorInputPort(group, variables.size)
+                                 for group, variables in model.parameters.items()]
+        self._nominal_port = (self.DeclareVectorInputPort("nominal_control", q)
+                              if use_nominal_control else None)
+        self._class_k_index = {
+            h.name: self.DeclareNumericParameter(BasicVector(h.class_k_defaults))
+            for h in hocbfs}
+        self._control_state = self.DeclareDiscreteState(q)
+        self._diagnostics_state = self.DeclareDiscreteState(self.layout.size)
+        self._control_port = self.DeclareStateOutputPort("control", self._control_state)
+        self._diagnostics_port = self.DeclareStateOutputPort(
+            "diagnostics", self._diagnostics_state)
+        self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
+        self.DeclarePeriodicDiscreteUpdateEvent(
+            period_sec=self._dt, offset_sec=0.0, update=self._update)
+
+        self._A = np.zeros((len(hocbfs), q))
+        self._c = np.zeros(len(hocbfs))
+        self._clf_A = np.zeros((len(clfs), q))
+        self._clf_c = np.zeros(len(clfs))
+
+    # Ports and parameters.
+    def get_state_input_port(self):
+        return self._state_port
+
+    def get_parameter_input_port(self, group):
+        return self.GetInputPort(group)
+
+    def get_nominal_control_input_port(self):
+        if self._nominal_port is None:
+            raise RuntimeError("this controller was built with use_nominal_control=False")
+        return self._nominal_port
+
+    def get_control_output_port(self):
+        return self._control_port
+
+    def get_diagnostics_output_port(self):
+        return self._diagnostics_port
+
+    @property
+    def dt(self):
+        return self._dt
+
+    @property
+    def model(self):
+        return self._model
+
+    @property
+    def uses_nominal_control(self):
+        return self._nominal_port is not None
+
+    @property
+    def qp(self):
+        """The HocbfClfQp this controller updates and solves each step."""
+        return self._qp
+
+    @property
+    def hocbfs(self):
+        return tuple(self._hocbfs)
+
+    @property
+    def clfs(self):
+        return tuple(self._clfs)
+
+    def set_class_k_parameters(self, context, name, values):
+        """Sets the flat class-K parameters (p1, q1, p2, q2, ...) of one HOCBF."""
+        if name not in self._class_k_index:
+            raise ValueError(f"no HOCBF named {name!r}; have {list(self._class_k_index)}")
+        hocbf = next(h for h in self._hocbfs if h.name == name)
+        values = hocbf.check_class_k_parameters(values)
+        context.get_mutable_numeric_parameter(self._class_k_index[name]).SetFromVector(values)
+
+    def get_class_k_parameters(self, context, name):
+        """The flat class-K parameters of one HOCBF in this context."""
+        return context.get_numeric_parameter(self._class_k_index[name]).CopyToVector()
+
+    # The QP step.
+    def _inputs(self, context):
+        x = self._state_port.Eval(context)
+        theta = (np.concatenate([p.Eval(context) for p in self._parameter_ports])
+                 if self._parameter_ports else np.zeros(0))
+        return x, theta
+
+    def _initialize(self, context, discrete_state):
+        if self._check_initial:
+            x, theta = self._inputs(context)
+            t = context.get_time()
+            for h in self._hocbfs:
+                h.check_initial_state(x, t, theta, self.get_class_k_parameters(context, h.name))
+        return self._update(context, discrete_state)
+
+    def _update(self, context, discrete_state):
+        x, theta = self._inputs(context)
+        t = context.get_time()
+        diag = np.zeros(self.layout.size)
+        diag[self.layout.time] = t
+        finite = np.isfinite(x).all() and np.isfinite(theta).all()
+        result = None
+        if finite:
+            xl, pl = x.tolist(), theta.tolist()
+            tl = [t] if self._model.time is not None else []
+            for i, h in enumerate(self._hocbfs):
+                k = context.get_numeric_parameter(self._class_k_index[h.name]).value().tolist()
+                out = h.row_function(xl, tl, pl, k)
+                m = h.relative_degree
+                diag[self.layout.psi[h.name]] = out[:m]
+                self._c[i] = out[m]
+                self._A[i] = out[m + 1:]
+            for j, clf in enumerate(self._clfs):
+                out = clf.row_function(xl, tl, pl)
+                self._clf_c[j] = out[1]
+                self._clf_A[j] = out[2:]
+            u_nom = (self._nominal_port.Eval(context) if self._nominal_port is not None
+                     else None)
+            result = self._qp.solve(self._A, self._c, self._clf_A, self._clf_c, u_nom)
+        status = result.status if result is not None else QpStatus.NON_FINITE
+        diag[self.layout.status] = status
+        if status == QpStatus.SOLVED:
+            for j, clf in enumerate(self._clfs):
+                diag[self.layout.slack[clf.name]] = result.slacks[j]
+            for i, h in enumerate(self._hocbfs):
+                diag[self.layout.active[h.name]] = result.active[i]
+            discrete_state.set_value(self._control_state, result.u)
+            discrete_state.set_value(self._diagnostics_state, diag)
+            return
+        if self._policy == "stop":
+            raise self._error(t, x, theta, status)
+        diag[self.layout.held] = 1.0
+        discrete_state.set_value(self._diagnostics_state, diag)
+        # The control keeps its last value (policy "hold").
+
+    def _error(self, t, x, theta, status):
+        conflicts = []
+        if status == QpStatus.NON_FINITE:
+            if not np.isfinite(x).all():
+                conflicts.append(f"the state input holds non-finite values {x.tolist()}")
+            elif not np.isfinite(theta).all():
+                conflicts.append(f"a parameter input holds non-finite values {theta.tolist()}")
+            else:
+                for i, h in enumerate(self._hocbfs):
+                    if not (np.isfinite(self._A[i]).all() and np.isfinite(self._c[i])):
+                        conflicts.append(
+                            f"the HOCBF {h.name!r} row is not finite: a={self._A[i].tolist()},"
+                            f" c={float(self._c[i])!r}")
+                conflicts = conflicts or ["a CLF row or the nominal control is not finite"]
+        else:
+            margins = self._qp.margins_within_bounds(self._A, self._c)
+            for i, h in enumerate(self._hocbfs):
+                if margins[i] < 0:
+                    conflicts.append(
+                        f"the HOCBF {h.name!r} row {self._A[i].tolist()} . u + {float(self._c[i])!r}"
+                        f" >= 0 cannot hold within the control bound (best value "
+                        f"{float(margins[i])!r})")
+            if not conflicts:
+                rows = ", ".join(
+                    f"{h.name!r}: {self._A[i].tolist()} . u + {float(self._c[i])!r} >= 0"
+                    for i, h in enumerate(self._hocbfs))
+                conflicts.append(
+                    f"the HOCBF rows together conflict with the control bound "
+                    f"[{self._model.u_min.tolist()}, {self._model.u_max.tolist()}]: {rows}")
+        message = (f"HOCBF-CLF QP {status.name} at t={t!r}, state x={x.tolist()}: "
+                   + "; ".join(conflicts))
+        return InfeasibleQpError(message, time=t, state=x.copy(), status=status,
+                                 conflicts=conflicts)

@@ -1,0 +1,186 @@
+"""The controller LeafSystem: its output is the QP's solution; infeasibility is reported."""
+
+import numpy as np
+import pytest
+from pydrake.solvers import ClarabelSolver, MathematicalProgram, SolverOptions
+from pydrake.systems.analysis import Simulator
+
+from hocbf_drake import ClassK, InfeasibleQpError, QpStatus, simulate
+from hocbf_drake.diagrams.acc import make_acc_diagram
+from hocbf_drake.diagrams.robot import (
+    heading_clf,
+    obstacle_hocbf,
+    speed_clf,
+    speed_hocbfs,
+    unicycle_model,
+)
+from hocbf_drake.scenarios.acc import AccConfig
+from hocbf_drake.systems import ControlAffinePlant, HocbfClfController
+
+OBSTACLES = [32.0, 25.0, 7.0, 20.0, 33.0, 4.0]
+DESTINATION = [45.0, 25.0000001]
+PARAMETERS = {"obstacles": OBSTACLES, "destination": DESTINATION}
+
+
+def robot_controller(**kwargs):
+    model = unicycle_model(num_obstacles=2)
+    k = [ClassK.power(0.7535, 1.0046), ClassK.power(0.6664, 1.0267)]
+    hocbfs = [obstacle_hocbf(model, 0, class_k=k), obstacle_hocbf(model, 1, class_k=k,
+                                                                  form="distance"),
+              *speed_hocbfs(model)]
+    clfs = [heading_clf(model), speed_clf(model)]
+    return HocbfClfController(model=model, hocbfs=hocbfs, clfs=clfs, dt=0.1, **kwargs)
+
+
+def direct_qp(controller, x, u_nom=None):
+    """The QP of eq. (20) written out independently, un-normalised, solved by Clarabel.
+
+    Clarabel at a tight tolerance: an interior point answer is accurate to
+    about sqrt(tolerance) where a row is active with a zero multiplier.
+    """
+    model = controller.model
+    prog = MathematicalProgram()
+    u = prog.NewContinuousVariables(model.num_controls)
+    delta = prog.NewContinuousVariables(len(controller.clfs))
+    target = np.zeros(model.num_controls) if u_nom is None else np.asarray(u_nom)
+    prog.AddQuadraticCost(sum((ui - ti) ** 2 for ui, ti in zip(u, target)) + sum(
+        c.slack_weight * d * d for c, d in zip(controller.clfs, delta)))
+    for h in controller.hocbfs:
+        row = h.evaluate(x, parameters=PARAMETERS)
+        prog.AddLinearConstraint(sum(ai * ui for ai, ui in zip(row.a, u)) + row.c >= 0)
+    for c, d in zip(controller.clfs, delta):
+        _, a, const = c.evaluate(x, parameters=PARAMETERS)
+        prog.AddLinearConstraint(sum(ai * ui for ai, ui in zip(a, u)) + const <= d)
+    prog.AddBoundingBoxConstraint(model.u_min, model.u_max, u)
+    solver, options = ClarabelSolver(), SolverOptions()
+    for key in ("tol_gap_abs", "tol_gap_rel", "tol_feas"):
+        options.SetOption(solver.id(), key, 1e-12)
+    result = solver.Solve(prog, None, options)
+    assert result.is_success()
+    return result.GetSolution(u)
+
+
+def fixed_context(controller, x):
+    context = controller.CreateDefaultContext()
+    controller.get_state_input_port().FixValue(context, x)
+    for group, values in PARAMETERS.items():
+        controller.get_parameter_input_port(group).FixValue(context, values)
+    return context
+
+
+@pytest.mark.parametrize("x", [[5.0, 25.0, 0.0, 2.0], [20.0, 27.0, 0.3, 1.5],
+                               [24.0, 22.0, -0.2, 0.8], [12.0, 30.0, 1.0, 1.99]])
+def test_output_equals_directly_solved_qp(x):
+    controller = robot_controller()
+    context = fixed_context(controller, x)
+    values = controller.EvalUniquePeriodicDiscreteUpdate(context)
+    np.testing.assert_allclose(values.get_vector(0).value(), direct_qp(controller, x),
+                               atol=1e-6)
+    diag = controller.layout.unpack(values.get_vector(1).value())
+    assert diag.status == QpStatus.SOLVED
+    for h in controller.hocbfs:
+        np.testing.assert_allclose(diag.psi[h.name], h.evaluate(x, parameters=PARAMETERS).psi)
+
+
+def test_first_output_is_already_a_solution():
+    controller = robot_controller()
+    x = [20.0, 27.0, 0.3, 1.5]
+    context = fixed_context(controller, x)
+    assert np.all(controller.get_control_output_port().Eval(context) == 0.0)
+    simulator = Simulator(controller, context)
+    simulator.Initialize()  # the initialization event solves the QP at t = 0
+    assert context.get_time() == 0.0
+    np.testing.assert_allclose(controller.get_control_output_port().Eval(context),
+                               direct_qp(controller, x), atol=1e-6)
+
+
+def test_nominal_control_is_a_safety_filter():
+    controller = robot_controller(use_nominal_control=True)
+    x = [20.0, 27.0, 0.3, 1.5]
+    for u_nom in ([0.1, -0.2], [-0.2, 0.5], [0.15, 0.3]):
+        context = fixed_context(controller, x)
+        controller.get_nominal_control_input_port().FixValue(context, u_nom)
+        values = controller.EvalUniquePeriodicDiscreteUpdate(context)
+        np.testing.assert_allclose(values.get_vector(0).value(),
+                                   direct_qp(controller, x, u_nom), atol=1e-6)
+
+
+def test_class_k_parameters_live_in_the_context():
+    controller = robot_controller()
+    context = fixed_context(controller, [20.0, 27.0, 0.3, 1.5])
+    np.testing.assert_allclose(controller.get_class_k_parameters(context, "obstacle_0"),
+                               [0.7535, 1.0046, 0.6664, 1.0267])
+    controller.set_class_k_parameters(context, "obstacle_0", [0.2, 1.5, 0.3, 2.0])
+    np.testing.assert_allclose(controller.get_class_k_parameters(context, "obstacle_0"),
+                               [0.2, 1.5, 0.3, 2.0])
+    with pytest.raises(ValueError, match="p=-1.0"):
+        controller.set_class_k_parameters(context, "obstacle_0", [-1.0, 1.0, 1.0, 1.0])
+    with pytest.raises(ValueError, match="no HOCBF named 'nope'"):
+        controller.set_class_k_parameters(context, "nope", [1.0, 1.0])
+
+
+def test_infeasible_qp_stops_with_a_message():
+    # quadratic class-K with p = 1 conflicts with the braking bound (paper Fig. 1)
+    loop = make_acc_diagram(AccConfig(class_k="quadratic", p=1.0))
+    simulator = Simulator(loop.diagram)
+    loop.set_initial_state(simulator.get_mutable_context(), [20.0, 100.0])
+    with pytest.raises(InfeasibleQpError) as info:
+        simulator.AdvanceTo(30.0)
+    error = info.value
+    assert error.status == QpStatus.INFEASIBLE
+    assert error.time == pytest.approx(8.8)
+    assert "t=8.8" in str(error) and "state x=[" in str(error)
+    assert "'distance'" in error.conflicts[0] and "control bound" in error.conflicts[0]
+    assert np.all(np.isfinite(loop.controller.get_control_output_port().Eval(
+        loop.controller.GetMyContextFromRoot(simulator.get_context()))))
+
+
+def test_infeasible_qp_hold_policy_flags_and_never_emits_nan():
+    loop = make_acc_diagram(AccConfig(class_k="quadratic", p=1.0), infeasibility_policy="hold")
+    result = simulate(loop, x0=[20.0, 100.0], duration=12.0)
+    failed = result.status != QpStatus.SOLVED
+    assert not result.feasible and result.infeasible_time == pytest.approx(8.8)
+    assert failed.any() and np.all(result.held == failed)
+    assert np.all(result.status[failed] == QpStatus.INFEASIBLE)
+    assert np.all(np.isfinite(result.u))
+    first = np.flatnonzero(failed)[0]
+    np.testing.assert_array_equal(result.u[first], result.u[first - 1])  # held
+
+
+@pytest.mark.parametrize("policy", ["stop", "hold"])
+def test_nan_state_is_reported_not_propagated(policy):
+    controller = robot_controller(infeasibility_policy=policy)
+    context = fixed_context(controller, [np.nan, 25.0, 0.0, 2.0])
+    if policy == "stop":
+        with pytest.raises(InfeasibleQpError, match="non-finite") as info:
+            controller.EvalUniquePeriodicDiscreteUpdate(context)
+        assert info.value.status == QpStatus.NON_FINITE
+    else:
+        values = controller.EvalUniquePeriodicDiscreteUpdate(context)
+        assert np.all(np.isfinite(values.get_vector(0).value()))
+        diag = controller.layout.unpack(values.get_vector(1).value())
+        assert diag.status == QpStatus.NON_FINITE and diag.held
+
+
+def test_bad_controller_arguments():
+    model = unicycle_model()
+    with pytest.raises(ValueError, match="dt=0"):
+        HocbfClfController(model=model, hocbfs=speed_hocbfs(model), dt=0)
+    with pytest.raises(ValueError, match="infeasibility_policy='ignore'"):
+        HocbfClfController(model=model, hocbfs=speed_hocbfs(model), dt=0.1,
+                           infeasibility_policy="ignore")
+    other = unicycle_model()
+    with pytest.raises(ValueError, match="another model"):
+        HocbfClfController(model=model, hocbfs=speed_hocbfs(other), dt=0.1)
+
+
+def test_plant_follows_the_model_and_converts_scalars():
+    model = unicycle_model()
+    plant = ControlAffinePlant(model=model)
+    context = plant.CreateDefaultContext()
+    plant.set_state(context, [1.0, 2.0, 0.5, 1.5])
+    plant.get_control_input_port().FixValue(context, [0.1, -0.3])
+    xdot = plant.EvalTimeDerivatives(context).CopyToVector()
+    np.testing.assert_allclose(xdot, [1.5 * np.cos(0.5), 1.5 * np.sin(0.5), 0.1, -0.3])
+    assert plant.ToAutoDiffXd().num_input_ports() == 1
+    assert plant.ToSymbolic().num_output_ports() == 1

@@ -1,0 +1,85 @@
+"""The ACC example script: figures written, table values as in the paper."""
+
+import importlib.util
+from pathlib import Path
+
+import matplotlib.image
+import pytest
+
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "acc.py"
+
+
+def _load_example():
+    spec = importlib.util.spec_from_file_location("examples_acc", EXAMPLE)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def example_output(tmp_path_factory):
+    out = tmp_path_factory.mktemp("acc_figures")
+    module = _load_example()
+    result = module.main(["--out", str(out)])
+    return out, result
+
+
+def _row(rows, class_k, p):
+    (row,) = [r for r in rows if r["class_k"] == class_k and r["p"] == p]
+    return row
+
+
+def test_figures_written(example_output):
+    out, result = example_output
+    for name in ("fig1_acc_control_vs_b.png", "fig2_acc_b_psi.png"):
+        path = out / name
+        assert path.is_file(), name
+        assert path.stat().st_size > 10_000, name
+        image = matplotlib.image.imread(path)
+        assert image.ndim == 3 and image.shape[2] in (3, 4)
+        assert image.shape[0] > 300 and image.shape[1] > 300
+        assert image.std() > 0.01  # not a blank canvas
+    assert sorted(p.name for p in result["figures"]) == [
+        "fig1_acc_control_vs_b.png", "fig2_acc_b_psi.png"]
+
+
+def test_table_covers_families_and_penalties(example_output):
+    rows = example_output[1]["rows"]
+    for class_k in ("sqrt", "linear", "quadratic"):
+        for p in (0.02, 0.1, 1.0):
+            _row(rows, class_k, p)
+
+
+def test_linear_p1_with_bound_is_safe_and_feasible(example_output):
+    row = _row(example_output[1]["rows"], "linear", 1.0)
+    assert row["bounded_feasible"] is True
+    assert row["bounded_fail_time"] is None
+    assert row["bounded_min_b"] >= 0.0
+    assert row["bounded_min_psi1"] >= 0.0
+    assert row["bounded_min_u_g"] >= -0.4 - 1e-9
+
+
+def test_quadratic_with_bound_feasible_only_for_small_p(example_output):
+    rows = example_output[1]["rows"]
+    small = _row(rows, "quadratic", 0.02)
+    assert small["bounded_feasible"] is True
+    assert small["bounded_min_b"] >= 0.0 and small["bounded_min_psi1"] >= 0.0
+    large = _row(rows, "quadratic", 1.0)
+    assert large["bounded_feasible"] is False
+    assert large["bounded_fail_time"] == pytest.approx(8.8, abs=0.5)
+
+
+def test_quadratic_without_bound_brakes_less_as_p_falls(example_output):
+    rows = example_output[1]["rows"]
+    brake = {p: -_row(rows, "quadratic", p)["unbounded_min_u_g"] for p in (1.0, 0.1, 0.02)}
+    assert brake[1.0] > brake[0.1] > brake[0.02] > 0.0
+    # Fig. 1: only p = 0.02 stays inside the braking limit -0.4 g.
+    assert _row(rows, "quadratic", 0.02)["unbounded_brakes_beyond"] is False
+    assert _row(rows, "quadratic", 1.0)["unbounded_brakes_beyond"] is True
+    assert brake[1.0] == pytest.approx(6.72, rel=0.05)
+
+
+def test_small_sqrt_penalties_start_outside_c2(example_output):
+    row = _row(example_output[1]["rows"], "sqrt", 0.1)
+    assert row["admissible"] is False and row["psi1_init"] < 0.0
+    assert row["bounded_feasible"] is None

@@ -1,0 +1,31 @@
+"""The README's code runs as written, and its set-up commands are the CI's."""
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def python_blocks():
+    return re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+
+
+def test_compose_a_diagram_example_runs_and_is_safe():
+    namespace = {}
+    exec(compile(python_blocks()[0], str(README), "exec"), namespace)
+    context = namespace["context"]
+    plant, controller = namespace["plant"], namespace["controller"]
+    assert context.get_time() == 30.0
+    v, z = plant.get_state_output_port().Eval(plant.GetMyContextFromRoot(context))
+    assert z > 10.0 and abs(v - 13.89) < 0.1  # it follows the leader at a safe gap
+    diag = controller.layout.unpack(
+        controller.get_diagnostics_output_port().Eval(controller.GetMyContextFromRoot(context)))
+    assert np.all(diag.psi["gap"] >= 0.0)
+
+
+def test_ci_runs_the_readme_test_command():
+    text = README.read_text()
+    ci = (README.parent / ".ci" / "run").read_text()
+    assert "<!-- ci:test -->" in text and "<!-- ci:test -->" in ci
