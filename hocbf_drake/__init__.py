@@ -7,6 +7,7 @@ Automatic Control 67(7), 2022.
 from hocbf_drake.barrier import HOCBF, HocbfRow
 from hocbf_drake.class_k import ClassK
 from hocbf_drake.clf import CLF
+from hocbf_drake.feasibility import corollary1_check, penalty_method, theorem5_check
 from hocbf_drake.model import ControlAffineModel
 from hocbf_drake.qp import HocbfClfQp, QpResult, QpStatus
 from hocbf_drake.simulation import SimulationResult, simulate
@@ -23,5 +24,8 @@ __all__ = [
     "QpResult",
     "QpStatus",
     "SimulationResult",
+    "corollary1_check",
+    "penalty_method",
     "simulate",
+    "theorem5_check",
 ]

@@ -21,10 +21,15 @@ and so on: new penalties and powers are just new arguments.
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.symbolic import ExpressionKind, Variable
+from pydrake.symbolic import Variable
 
 from hocbf_drake.class_k import ClassK, chain_parameter_names
-from hocbf_drake.compile import FunctionBuilder, as_expression, compile_expressions
+from hocbf_drake.compile import (
+    FunctionBuilder,
+    as_expression,
+    compile_expressions,
+    is_structurally_zero,
+)
 
 __all__ = ["HOCBF", "HocbfRow"]
 
@@ -44,10 +49,6 @@ class HocbfRow:
     a: np.ndarray
     c: float
     psi: np.ndarray
-
-
-def _structurally_zero(e):
-    return e.get_kind() == ExpressionKind.Constant and float(e.Evaluate()) == 0.0
 
 
 class HOCBF:
@@ -107,7 +108,7 @@ class HOCBF:
         self.row_function = self._compile_row()
 
     def _vanishes(self, coefficients):
-        if all(_structurally_zero(e) for e in coefficients):
+        if all(is_structurally_zero(e) for e in coefficients):
             return True
         fn = compile_expressions(coefficients, self.model.argument_groups(), name="lg")
         values = np.array([fn(*s) for s in self._samples])
@@ -127,7 +128,7 @@ class HOCBF:
             for i in range(len(d_psi)):
                 for j in range(len(A[i]) - 1):
                     partial = h.Differentiate(A[i][j])
-                    if not _structurally_zero(partial):
+                    if not is_structurally_zero(partial):
                         total = total + partial * A[i][j + 1] * d_psi[i]
             return total
 

@@ -11,7 +11,7 @@ import math
 
 from pydrake.symbolic import Expression, ExpressionKind, FormulaKind, Variable
 
-__all__ = ["FunctionBuilder", "as_expression", "compile_expressions"]
+__all__ = ["FunctionBuilder", "as_expression", "compile_expressions", "is_structurally_zero"]
 
 _UNARY = {
     ExpressionKind.Log: "_log",
@@ -89,6 +89,12 @@ def as_expression(value):
         return Expression(value)
     except TypeError:
         raise ValueError(f"{value!r} is not a symbolic expression or a number") from None
+
+
+def is_structurally_zero(value):
+    """True if the expression is the constant 0 as it stands (no simplification tried)."""
+    e = as_expression(value)
+    return e.get_kind() == ExpressionKind.Constant and float(e.Evaluate()) == 0.0
 
 
 class _Writer:

@@ -48,6 +48,7 @@ class QpResult:
         slacks: one slack per CLF.
         status: a QpStatus.
         active: one flag per HOCBF row, True where the row holds with equality.
+        margins: per HOCBF row, `(a . u + c) / |a|` at the answer (NaN if none).
         solver: the name of the solver whose answer was taken ("" if none).
         violation: the largest violation of a (unit-norm) row or bound by the answer.
     """
@@ -56,6 +57,7 @@ class QpResult:
     slacks: np.ndarray
     status: QpStatus
     active: np.ndarray
+    margins: np.ndarray
     solver: str
     violation: float
 
@@ -204,10 +206,10 @@ class HocbfClfQp:
                 z = result.get_x_val()
                 violation = self._violation(z)
                 if violation <= self._tol:
-                    slack = A[:nb] @ z - lb[:nb]
+                    margins = A[:nb] @ z - lb[:nb]
                     return QpResult(u=z[:q].copy(), slacks=z[q:].copy(), status=QpStatus.SOLVED,
-                                    active=slack <= self._active_tol, solver=name,
-                                    violation=violation)
+                                    active=margins <= self._active_tol, margins=margins,
+                                    solver=name, violation=violation)
             elif result.get_solution_result() in (
                     SolutionResult.kInfeasibleConstraints,
                     SolutionResult.kInfeasibleOrUnbounded):
@@ -224,7 +226,8 @@ class HocbfClfQp:
 
     def _failed(self, status):
         return QpResult(u=np.zeros(self._q), slacks=np.zeros(self._nc), status=status,
-                        active=np.zeros(self._nb, dtype=bool), solver="", violation=np.inf)
+                        active=np.zeros(self._nb, dtype=bool), margins=np.full(self._nb, np.nan),
+                        solver="", violation=np.inf)
 
     def margins_within_bounds(self, barrier_a, barrier_c):
         """For each HOCBF row, `max over the control box of a . u + c`.

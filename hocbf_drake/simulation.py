@@ -31,6 +31,7 @@ class SimulationResult:
         slacks: (N, number of CLFs).
         psi_all: {HOCBF name: (m, N)} for every barrier.
         active_all: {HOCBF name: (N,)} for every barrier.
+        margin_all: {HOCBF name: (N,)} each row's `(a . u + c) / |a|` at u[k].
         feasible: False if any QP failed.
         infeasible_time: the time of the first failed QP, or None.
         message: the controller's message for that QP, or "".
@@ -48,6 +49,7 @@ class SimulationResult:
     slacks: np.ndarray
     psi_all: dict
     active_all: dict
+    margin_all: dict
     feasible: bool
     infeasible_time: float | None
     message: str
@@ -115,6 +117,7 @@ def _collect(loop, context, barrier, error):
     psi_all = {h.name: diag[layout.psi[h.name]] for h in loop.controller.hocbfs}
     active_all = {h.name: diag[layout.active[h.name]].astype(bool)
                   for h in loop.controller.hocbfs}
+    margin_all = {h.name: diag[layout.margin[h.name]] for h in loop.controller.hocbfs}
     status = diag[layout.status].astype(int)
     t_final = context.get_time()
     x_final = loop.plant.get_state_output_port().Eval(
@@ -134,6 +137,7 @@ def _collect(loop, context, barrier, error):
         slacks=diag[[layout.slack[c.name] for c in loop.controller.clfs]].T.copy(),
         psi_all=psi_all,
         active_all=active_all,
+        margin_all=margin_all,
         feasible=error is None and failed.size == 0,
         infeasible_time=infeasible_time,
         message=str(error) if error else "",

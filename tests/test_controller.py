@@ -184,3 +184,12 @@ def test_plant_follows_the_model_and_converts_scalars():
     np.testing.assert_allclose(xdot, [1.5 * np.cos(0.5), 1.5 * np.sin(0.5), 0.1, -0.3])
     assert plant.ToAutoDiffXd().num_input_ports() == 1
     assert plant.ToSymbolic().num_output_ports() == 1
+
+
+def test_class_k_parameters_from_a_root_context():
+    loop = make_acc_diagram(AccConfig())
+    root = loop.diagram.CreateDefaultContext()
+    loop.controller.set_class_k_parameters(root, "distance", [0.3, 1.0, 0.4, 1.0])
+    own = loop.controller.GetMyContextFromRoot(root)
+    np.testing.assert_allclose(loop.controller.get_class_k_parameters(own, "distance"),
+                               [0.3, 1.0, 0.4, 1.0])

@@ -39,6 +39,7 @@ class Diagnostics:
         slacks: {CLF name: slack delta}.
         psi: {HOCBF name: array psi_0..psi_{m-1}}.
         active: {HOCBF name: True where its row holds with equality}.
+        margin: {HOCBF name: `(a . u + c) / |a|` at the control taken; NaN if none}.
     """
 
     time: float
@@ -47,14 +48,15 @@ class Diagnostics:
     slacks: dict
     psi: dict
     active: dict
+    margin: dict
 
 
 class DiagnosticsLayout:
     """Where each value sits in the `diagnostics` vector.
 
     The vector is `[time, status, held, slacks..., psi of each HOCBF...,
-    active flag of each HOCBF...]`; use the slices here (or `unpack`) rather
-    than raw indices.
+    active flag of each HOCBF..., margin of each HOCBF...]`; use the indices
+    here (or `unpack`) rather than raw numbers.
     """
 
     def __init__(self, hocbfs, clfs):
@@ -69,6 +71,8 @@ class DiagnosticsLayout:
             self.psi[h.name] = slice(start, start + h.relative_degree)
             start += h.relative_degree
         self.active = {h.name: start + i for i, h in enumerate(hocbfs)}
+        start += len(hocbfs)
+        self.margin = {h.name: start + i for i, h in enumerate(hocbfs)}
         self.size = start + len(hocbfs)
 
     def unpack(self, vector):
@@ -81,6 +85,7 @@ class DiagnosticsLayout:
             slacks={k: float(v[i]) for k, i in self.slack.items()},
             psi={k: v[s].copy() for k, s in self.psi.items()},
             active={k: bool(v[i]) for k, i in self.active.items()},
+            margin={k: float(v[i]) for k, i in self.margin.items()},
         )
 
 
@@ -220,17 +225,33 @@ class HocbfClfController(LeafSystem):
     def clfs(self):
         return tuple(self._clfs)
 
+    def _own_context(self, context):
+        """This system's context, given it or a root context containing it."""
+        try:
+            self.ValidateContext(context)
+            return context
+        except RuntimeError:
+            return self.GetMyMutableContextFromRoot(context)
+
     def set_class_k_parameters(self, context, name, values):
-        """Sets the flat class-K parameters (p1, q1, p2, q2, ...) of one HOCBF."""
+        """Sets the flat class-K parameters (p1, q1, p2, q2, ...) of one HOCBF.
+
+        Args:
+            context: this controller's context, or a root context holding it.
+            name: the HOCBF's name.
+            values: its flat class-K parameters.
+        """
         if name not in self._class_k_index:
             raise ValueError(f"no HOCBF named {name!r}; have {list(self._class_k_index)}")
         hocbf = next(h for h in self._hocbfs if h.name == name)
         values = hocbf.check_class_k_parameters(values)
-        context.get_mutable_numeric_parameter(self._class_k_index[name]).SetFromVector(values)
+        self._own_context(context).get_mutable_numeric_parameter(
+            self._class_k_index[name]).SetFromVector(values)
 
     def get_class_k_parameters(self, context, name):
-        """The flat class-K parameters of one HOCBF in this context."""
-        return context.get_numeric_parameter(self._class_k_index[name]).CopyToVector()
+        """The flat class-K parameters of one HOCBF (own or root context)."""
+        return self._own_context(context).get_numeric_parameter(
+            self._class_k_index[name]).CopyToVector()
 
     # The QP step.
     def _inputs(self, context):
@@ -278,12 +299,15 @@ class HocbfClfController(LeafSystem):
                 diag[self.layout.slack[clf.name]] = result.slacks[j]
             for i, h in enumerate(self._hocbfs):
                 diag[self.layout.active[h.name]] = result.active[i]
+                diag[self.layout.margin[h.name]] = result.margins[i]
             discrete_state.set_value(self._control_state, result.u)
             discrete_state.set_value(self._diagnostics_state, diag)
             return
         if self._policy == "stop":
             raise self._error(t, x, theta, status)
         diag[self.layout.held] = 1.0
+        for h in self._hocbfs:
+            diag[self.layout.margin[h.name]] = np.nan
         discrete_state.set_value(self._diagnostics_state, diag)
         # The control keeps its last value (policy "hold").
 
