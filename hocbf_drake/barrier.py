@@ -105,6 +105,7 @@ class HOCBF:
         self.class_k_parameter_names = chain_parameter_names(class_k)
         self._offsets = np.cumsum([0] + [len(k.parameter_names) for k in class_k])
         self.class_k_defaults = np.concatenate([k.defaults for k in class_k])
+        self._chain = self._derive_chain()
         self.row_function = self._compile_row()
 
     def _vanishes(self, coefficients):
@@ -115,9 +116,9 @@ class HOCBF:
         values = values[np.all(np.isfinite(values), axis=1)]
         return values.size > 0 and np.max(np.abs(values)) <= _VANISH_TOL
 
-    def _compile_row(self):
+    def _derive_chain(self):
+        """psi_0..psi_{m-1} and c in the state and the placeholders A (eq. 10, 13)."""
         m, model = self.relative_degree, self.model
-        chain_vars = [Variable(n) for n in self.class_k_parameter_names]
         # A[i][j] stands for alpha_{i+1}^(j)(psi_i), j = 0..m-1-i
         A = [[Variable(f"alpha{i + 1}_d{j}") for j in range(m - i)] for i in range(m)]
         psi = [self.b]
@@ -132,19 +133,38 @@ class HOCBF:
                         total = total + partial * A[i][j + 1] * d_psi[i]
             return total
 
-        builder = FunctionBuilder(self.name.replace(" ", "_") + "_row",
-                                  [*model.argument_groups(), chain_vars])
-        k_names = builder.compute([as_expression(v) for v in chain_vars])
         for i in range(m):
-            (psi_name,) = builder.compute([psi[i]])
-            theta = k_names[self._offsets[i]:self._offsets[i + 1]]
-            builder.call(self.class_k[i].jet(m - 1 - i), [psi_name, *theta], A[i])
             d_psi.append(d_dt(psi[i]))
             if i + 1 < m:
                 psi.append(d_psi[i] + A[i][0])  # eq. (10)
         c = d_psi[m - 1] + A[m - 1][0]  # eq. (13) without the u term
-        self.psi_count = m
-        return builder.build(builder.compute([*psi, c, *self.control_coefficients]))
+        return psi, c, A
+
+    def emit_row(self, builder, class_k_names):
+        """Writes this row into a FunctionBuilder; returns the names of psi, c, a.
+
+        Args:
+            builder: a FunctionBuilder whose arguments include the model's.
+            class_k_names: the source names of this barrier's flat class-K
+                parameters in that builder.
+
+        Returns:
+            Names of psi_0..psi_{m-1}, c and the q entries of a, in this order.
+        """
+        psi, c, A = self._chain
+        m = self.relative_degree
+        for i in range(m):
+            (psi_name,) = builder.compute([psi[i]])
+            theta = class_k_names[self._offsets[i]:self._offsets[i + 1]]
+            builder.call(self.class_k[i].jet(m - 1 - i), [psi_name, *theta], A[i])
+        return builder.compute([*psi, c, *self.control_coefficients])
+
+    def _compile_row(self):
+        chain_vars = [Variable(n) for n in self.class_k_parameter_names]
+        builder = FunctionBuilder(self.name.replace(" ", "_") + "_row",
+                                  [*self.model.argument_groups(), chain_vars])
+        k_names = builder.compute([as_expression(v) for v in chain_vars])
+        return builder.build(self.emit_row(builder, k_names))
 
     def check_class_k_parameters(self, values):
         """Validates a flat vector (p1, q1, p2, q2, ...); returns it as floats."""

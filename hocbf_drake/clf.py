@@ -40,13 +40,14 @@ class CLF:
         self.rate = float(rate)
         self.slack_weight = float(slack_weight)
         self.name = name
-        lg = model.lie_g(V)
         # V, then c = L_f V + dV/dt + c3 V, then L_g V: the row `L_g V u + c <= delta`
+        self._row = [V, model.drift_derivative(V) + self.rate * V, *model.lie_g(V)]
         self.row_function = compile_expressions(
-            [V, model.drift_derivative(V) + self.rate * V, *lg],
-            model.argument_groups(),
-            name=f"{name}_row".replace(" ", "_"),
-        )
+            self._row, model.argument_groups(), name=f"{name}_row".replace(" ", "_"))
+
+    def emit_row(self, builder):
+        """Writes this row into a FunctionBuilder; returns the names of V, c, a."""
+        return builder.compute(self._row)
 
     def evaluate(self, x, t=0.0, parameters=None):
         """Returns `(V, a, c)` of the relaxed row `a . u + c <= delta`."""

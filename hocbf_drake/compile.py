@@ -236,6 +236,12 @@ class FunctionBuilder:
             f"    {', '.join(out_names)}, = {fn_name}({', '.join(inputs)})"
         )
 
+    def line(self, source):
+        """Emits `name = source` (Python over names from earlier stages); returns name."""
+        name = f"_l{len(self._writer.lines)}"
+        self._writer.lines.append(f"    {name} = {source}")
+        return name
+
     def build(self, results):
         """Returns the compiled function, returning a tuple of `results`."""
         params = ", ".join(f"g{g}" for g in range(self._num_groups))

@@ -39,7 +39,6 @@ from pydrake.solvers import (
     SolverOptions,
 )
 from pydrake.symbolic import Expression, Variable
-from pydrake.systems.analysis import Simulator
 
 from hocbf_drake.compile import as_expression, compile_expressions, is_structurally_zero
 from hocbf_drake.simulation import simulate
@@ -596,8 +595,8 @@ def _penalty_slots(hocbf):
 class ClosedLoopPenaltyScenario:
     """A PenaltyScenario that simulates a ClosedLoop built once.
 
-    The Simulator and its Context are made once and reused by every run;
-    each run sets the penalties of one HOCBF with
+    The Diagram's Context is made once and reused by every run (each run
+    makes a new Simulator over it, see `simulate`); each run sets the penalties of one HOCBF with
     `controller.set_class_k_parameters` (the powers and any other class-K
     parameters stay at `class_k_parameters`) and calls `simulate` from t0 = 0.
 
@@ -646,8 +645,7 @@ class ClosedLoopPenaltyScenario:
                 else class_k_parameters)
         self.base_parameters = self.hocbf.check_class_k_parameters(base).copy()
         self.num_penalties = self.hocbf.relative_degree
-        self.simulator = Simulator(loop.diagram)
-        self.context = self.simulator.get_mutable_context()
+        self.context = loop.diagram.CreateDefaultContext()
         self._controller_context = controller.GetMyMutableContextFromRoot(self.context)
 
     @property
@@ -672,7 +670,7 @@ class ClosedLoopPenaltyScenario:
         self.loop.controller.set_class_k_parameters(
             self._controller_context, self.barrier, self.class_k_parameters(penalties))
         return simulate(self.loop, x0=self.x0, duration=self.duration,
-                        barrier=self.barrier, simulator=self.simulator)
+                        barrier=self.barrier, context=self.context)
 
 
 def acc_penalty_scenario(config: AccConfig | None = None) -> ClosedLoopPenaltyScenario:

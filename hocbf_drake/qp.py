@@ -7,12 +7,21 @@ Decision variables z = (u, delta), one slack delta_j per CLF:
          a_j . u + c_j <= delta_j           every relaxed CLF row
          u_min <= u <= u_max                the control bound (eq. 19)
 
-Rows are scaled to unit norm in u (so tolerances mean the same on every
-row). One MathematicalProgram is built at construction; each solve only calls
-`UpdateCoefficients`. The primary solver's answer is checked against the
-rows and bounds; if it fails or its answer does not check, a fallback solver
-is tried, and its answer is checked too. A QP is reported infeasible only
-when no solver finds a checked solution and one of them proves infeasibility.
+Every row is written `G_i z >= h_i` and scaled to unit norm in u (so
+tolerances mean the same on every row). One MathematicalProgram is built at
+construction; each solve only calls `UpdateCoefficients`. The primary
+solver's answer is checked against every row and bound; if it fails or does
+not check, the fallback solver is tried and checked the same way. A QP is
+reported infeasible only when no solver returns a checked answer and one of
+them proves infeasibility.
+
+A checked answer is then polished: from the rows it holds near equality, a
+few active-set steps solve the KKT system of the equality-constrained QP
+exactly until every row holds and every multiplier is non-negative; that
+point is the exact optimum (the QP is convex) and is taken. If no such point
+is reached in four steps the solver's answer stands. Interior-point answers are
+accurate to about sqrt(tolerance) where a row is active with a zero
+multiplier (a robot at its speed limit, say); polishing makes them exact.
 """
 
 from dataclasses import dataclass
@@ -49,6 +58,7 @@ class QpResult:
         status: a QpStatus.
         active: one flag per HOCBF row, True where the row holds with equality.
         margins: per HOCBF row, `(a . u + c) / |a|` at the answer (NaN if none).
+        polished: True if the answer is the exact KKT point of its active set.
         solver: the name of the solver whose answer was taken ("" if none).
         violation: the largest violation of a (unit-norm) row or bound by the answer.
     """
@@ -60,25 +70,26 @@ class QpResult:
     margins: np.ndarray
     solver: str
     violation: float
+    polished: bool = False
 
 
 def _clarabel():
-    solver = ClarabelSolver()
-    options = SolverOptions()
-    for key in ("tol_gap_abs", "tol_gap_rel", "tol_feas"):
-        options.SetOption(solver.id(), key, 1e-10)
-    return solver, options
+    # Default tolerances (1e-8): tighter ones end in InsufficientProgress on
+    # some steps, and polishing makes the answer exact anyway.
+    return ClarabelSolver(), SolverOptions()
 
 
 def _osqp():
+    # No polishing: OSQP's C code then prints to stdout whenever no row is
+    # active, whatever `verbose` says. At 1e-9 ADMM alone is accurate to ~1e-8.
     solver = OsqpSolver()
     options = SolverOptions()
     for key, value in (
         ("verbose", 0),
         ("eps_abs", 1e-9),
         ("eps_rel", 1e-9),
-        ("max_iter", 50000),
-        ("polishing", 1),
+        ("max_iter", 4000),
+        ("polishing", 0),
     ):
         options.SetOption(solver.id(), key, value)
     return solver, options
@@ -98,18 +109,16 @@ class HocbfClfQp:
         u_max: the q upper control bounds (+inf allowed).
         control_weight: H, a q x q symmetric positive definite matrix
             (default the identity: cost u^T u).
-        solver: "osqp" (default) or "clarabel". OSQP runs at a tight
-            tolerance (1e-9) with polishing, which solves the KKT system of
-            the active set exactly; Clarabel (interior point) is accurate
-            only to about the square root of its tolerance where the
-            active set is degenerate (a row active with a zero multiplier).
+        solver: "clarabel" (default, interior point) or "osqp" (ADMM at
+            1e-9, at most 4000 iterations, no polishing of its own).
         fallback: the solver tried when the first fails, or None.
         feasibility_tolerance: the largest row or bound violation accepted.
-        active_tolerance: a HOCBF row within this of equality is active.
+        active_tolerance: a HOCBF row within this of equality is active
+            (an answer polished to its KKT point is held to 1e-9 instead).
     """
 
     def __init__(self, *, num_controls, num_barriers, slack_weights, u_min, u_max,
-                 control_weight=None, solver="osqp", fallback="clarabel",
+                 control_weight=None, solver="clarabel", fallback="osqp",
                  feasibility_tolerance=1e-7, active_tolerance=1e-6):
         q, nb = int(num_controls), int(num_barriers)
         w = np.asarray(slack_weights, dtype=float).reshape(-1)
@@ -131,25 +140,35 @@ class HocbfClfQp:
         self._tol = float(feasibility_tolerance)
         self._active_tol = float(active_tolerance)
 
+        n = q + nc
+        Q = np.zeros((n, n))
+        Q[:q, :q] = 2.0 * H
+        Q[q:, q:] = 2.0 * np.diag(w)
+        self._Q, self._Q_inv = Q, np.linalg.inv(Q)
+        self._b = np.zeros(n)
+        # G z >= h: the HOCBF and CLF rows (updated per step), then the finite bounds.
+        lower = np.flatnonzero(np.isfinite(self._u_min))
+        upper = np.flatnonzero(np.isfinite(self._u_max))
+        rows = nb + nc
+        self._G = np.zeros((rows + lower.size + upper.size, n), order="F")
+        self._h = np.zeros(self._G.shape[0])
+        self._G[rows + np.arange(lower.size), lower] = 1.0
+        self._h[rows:rows + lower.size] = self._u_min[lower]
+        self._G[rows + lower.size + np.arange(upper.size), upper] = -1.0
+        self._h[rows + lower.size:] = -self._u_max[upper]
+        self._rows = rows
+
         self.prog = prog = MathematicalProgram()
         u = prog.NewContinuousVariables(q, "u")
         delta = prog.NewContinuousVariables(nc, "delta")
-        self._z = np.concatenate([u, delta])
-        Q = np.zeros((q + nc, q + nc))
-        Q[:q, :q] = 2.0 * H
-        Q[q:, q:] = 2.0 * np.diag(w)
-        self._Q = Q
-        self._cost = prog.AddQuadraticCost(Q, np.zeros(q + nc), self._z, is_convex=True)
-        rows = nb + nc
-        self._A = np.zeros((rows, q + nc), order="F")
-        self._lb = np.full(rows, -np.inf)
-        self._ub = np.full(rows, np.inf)
-        for j in range(nc):
-            self._A[nb + j, q + j] = -1.0
-        self._rows = None
+        z = np.concatenate([u, delta])
+        self._cost = prog.AddQuadraticCost(Q, self._b, z, is_convex=True).evaluator()
+        self._constraint = None
         if rows:
-            self._rows = prog.AddLinearConstraint(self._A, self._lb, self._ub, self._z).evaluator()
+            self._constraint = prog.AddLinearConstraint(
+                self._G[:rows], self._h[:rows], np.full(rows, np.inf), z).evaluator()
         prog.AddBoundingBoxConstraint(self._u_min, self._u_max, u)
+        self._upper = np.full(rows, np.inf)
         self._solvers = [(name, *_SOLVERS[name]()) for name in (solver, fallback) if name]
 
     @property
@@ -170,59 +189,107 @@ class HocbfClfQp:
         Returns:
             A QpResult.
         """
-        q, nb, nc = self._q, self._nb, self._nc
-        A, lb, ub = self._A, self._lb, self._ub
+        q, nb, nc, rows = self._q, self._nb, self._nc, self._rows
+        G = np.zeros((rows, q + nc))
+        h = np.zeros(rows)
         if nb:
             a = np.asarray(barrier_a, dtype=float).reshape(nb, q)
-            c = np.asarray(barrier_c, dtype=float).reshape(nb)
-            norm = np.sqrt(np.einsum("ij,ij->i", a, a))
+            norm = np.sqrt((a * a).sum(axis=1))
             norm[norm == 0.0] = 1.0
-            A[:nb, :q] = a / norm[:, None]
-            lb[:nb] = -c / norm
+            G[:nb, :q] = a / norm[:, None]  # a . u >= -c (eq. 18)
+            h[:nb] = -np.asarray(barrier_c, dtype=float) / norm
         if nc:
             a = np.asarray(clf_a, dtype=float).reshape(nc, q)
-            c = np.asarray(clf_c, dtype=float).reshape(nc)
-            norm = np.sqrt(np.einsum("ij,ij->i", a, a) + 1.0)
-            A[nb:, :q] = a / norm[:, None]
-            A[nb + np.arange(nc), q + np.arange(nc)] = -1.0 / norm
-            ub[nb:] = -c / norm
-        if not (np.isfinite(A).all() and not np.isnan(lb).any() and not np.isnan(ub).any()
-                and np.all(lb < np.inf) and np.all(ub > -np.inf)):
+            norm = np.sqrt((a * a).sum(axis=1) + 1.0)
+            G[nb:, :q] = -a / norm[:, None]  # delta - a . u >= c
+            G[nb + np.arange(nc), q + np.arange(nc)] = 1.0 / norm
+            h[nb:] = np.asarray(clf_c, dtype=float) / norm
+        return self.solve_rows(G, h, u_nominal)
+
+    def solve_rows(self, rows, bounds, u_nominal=None):
+        """Solves the QP for rows already scaled: `rows @ z >= bounds`.
+
+        The fast path of `solve`, for callers (the controller) that compute
+        the unit-norm rows themselves: rows is (nb + nc) x (q + nc), HOCBF
+        rows first, then CLF rows, z = (u, delta).
+        """
+        q, nr = self._q, self._rows
+        G, h = self._G, self._h
+        G[:nr] = rows
+        h[:nr] = bounds
+        if not (np.isfinite(h[:nr]).all() and np.isfinite(G[:nr]).all()):
             return self._failed(QpStatus.NON_FINITE)
-        if self._rows is not None:
-            self._rows.UpdateCoefficients(A, lb, ub)
         if u_nominal is not None:
             u_nominal = np.asarray(u_nominal, dtype=float).reshape(q)
             if not np.isfinite(u_nominal).all():
                 return self._failed(QpStatus.NON_FINITE)
-            b = np.zeros(q + nc)
-            b[:q] = -2.0 * self._H @ u_nominal
-            self._cost.evaluator().UpdateCoefficients(self._Q, b)
+            self._b[:q] = -2.0 * self._H @ u_nominal
+            self._cost.UpdateCoefficients(self._Q, self._b)
+        if self._constraint is not None:
+            self._constraint.UpdateCoefficients(G[:nr], h[:nr], self._upper)
 
         proven_infeasible = False
         for name, solver, options in self._solvers:
             result = solver.Solve(self.prog, None, options)
             if result.is_success():
                 z = result.get_x_val()
-                violation = self._violation(z)
-                if violation <= self._tol:
-                    margins = A[:nb] @ z - lb[:nb]
-                    return QpResult(u=z[:q].copy(), slacks=z[q:].copy(), status=QpStatus.SOLVED,
-                                    active=margins <= self._active_tol, margins=margins,
-                                    solver=name, violation=violation)
+                residual = G @ z - h
+                if residual.min(initial=0.0) >= -self._tol:  # False for NaN too
+                    return self._answer(z, residual, name)
             elif result.get_solution_result() in (
                     SolutionResult.kInfeasibleConstraints,
                     SolutionResult.kInfeasibleOrUnbounded):
                 proven_infeasible = True
         return self._failed(QpStatus.INFEASIBLE if proven_infeasible else QpStatus.SOLVER_FAILED)
 
-    def _violation(self, z):
-        if not np.isfinite(z).all():
-            return np.inf
-        u = z[:self._q]
-        Az = self._A @ z
-        return max(0.0, np.max(self._lb - Az, initial=0.0), np.max(Az - self._ub, initial=0.0),
-                   np.max(self._u_min - u), np.max(u - self._u_max))
+    def _answer(self, z, residual, name):
+        polished = self._polish(residual)
+        if polished is not None:
+            z, residual = polished
+        nb = self._nb
+        margins = residual[:nb]
+        tol = 1e-9 if polished is not None else self._active_tol
+        return QpResult(u=z[:self._q].copy(), slacks=z[self._q:].copy(),
+                        status=QpStatus.SOLVED, active=margins <= tol, margins=margins,
+                        solver=name, violation=max(0.0, -residual.min(initial=0.0)),
+                        polished=polished is not None)
+
+    def _polish(self, residual):
+        """The exact optimum by active-set steps from the rows near equality, or None.
+
+        Starting from the rows within 1e-4 of equality in `residual`, each step
+        solves the KKT system of the equality-constrained QP on the set, drops
+        the row of most negative multiplier, or adds the most violated row,
+        until the point satisfies every row with non-negative multipliers
+        (then it is the optimum: the QP is convex), at most four steps.
+        """
+        G, h, Q_inv, b = self._G, self._h, self._Q_inv, self._b
+        active = list(np.flatnonzero(residual <= 1e-4))
+        for _ in range(4):
+            # z = Q^-1 (G_S^T lam - b), with G_S z = h_S
+            GS = G[active]
+            GQ = GS @ Q_inv
+            M = GQ @ GS.T
+            rhs = h[active] + GQ @ b
+            if len(active) == 1:
+                lam = rhs / M[0] if M[0, 0] > 0.0 else None
+            else:
+                try:
+                    lam = np.linalg.solve(M, rhs)
+                except np.linalg.LinAlgError:
+                    lam = None
+            if lam is None:
+                return None
+            if lam.size and lam.min() < -1e-10:
+                del active[int(np.argmin(lam))]
+                continue
+            z = Q_inv @ (GS.T @ lam - b)
+            residual = G @ z - h
+            worst = int(np.argmin(residual))
+            if residual[worst] >= -1e-10:
+                return z, residual
+            active.append(worst)
+        return None
 
     def _failed(self, status):
         return QpResult(u=np.zeros(self._q), slacks=np.zeros(self._nc), status=status,

@@ -57,7 +57,7 @@ class SimulationResult:
     x_final: np.ndarray
 
 
-def simulate(loop, *, x0, duration, barrier=None, context=None, simulator=None):
+def simulate(loop, *, x0, duration, barrier=None, context=None):
     """Simulates a ClosedLoop from x0 for `duration` seconds.
 
     Args:
@@ -66,9 +66,11 @@ def simulate(loop, *, x0, duration, barrier=None, context=None, simulator=None):
         duration: the simulated time, > 0.
         barrier: the HOCBF whose b, psi, active fill the top-level fields
             (default: the first).
-        context: a root context of loop.diagram to use (reset here: time 0,
-            default state, new logs); parameters set in it are kept.
-        simulator: a Simulator of loop.diagram to reuse.
+        context: a root context of loop.diagram to reuse (reset here: time 0,
+            default state, empty logs); parameters set in it are kept. Each
+            call makes a new Simulator over it (about 0.2 ms): a reused
+            Simulator carries its integrator's step-size history into the
+            next run, so the same run would differ in the last bits.
 
     Returns:
         A SimulationResult. A failed QP under policy "stop" ends the run:
@@ -81,10 +83,9 @@ def simulate(loop, *, x0, duration, barrier=None, context=None, simulator=None):
     barrier = barrier or names[0]
     if barrier not in names:
         raise ValueError(f"no HOCBF named {barrier!r}; have {names}")
-    if simulator is None:
-        simulator = Simulator(loop.diagram, context) if context is not None else Simulator(
-            loop.diagram)
-    context = simulator.get_mutable_context()
+    if context is None:
+        context = loop.diagram.CreateDefaultContext()
+    simulator = Simulator(loop.diagram, context)
     fresh = loop.diagram.CreateDefaultContext()  # time 0, default state
     fresh.get_mutable_parameters().SetFrom(context.get_parameters())
     context.SetTimeStateAndParametersFrom(fresh)

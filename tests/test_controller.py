@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-from pydrake.solvers import ClarabelSolver, MathematicalProgram, SolverOptions
 from pydrake.systems.analysis import Simulator
 
 from hocbf_drake import ClassK, InfeasibleQpError, QpStatus, simulate
@@ -16,6 +15,7 @@ from hocbf_drake.diagrams.robot import (
 )
 from hocbf_drake.scenarios.acc import AccConfig
 from hocbf_drake.systems import ControlAffinePlant, HocbfClfController
+from tests.exact_qp import solve_exactly
 
 OBSTACLES = [32.0, 25.0, 7.0, 20.0, 33.0, 4.0]
 DESTINATION = [45.0, 25.0000001]
@@ -33,31 +33,29 @@ def robot_controller(**kwargs):
 
 
 def direct_qp(controller, x, u_nom=None):
-    """The QP of eq. (20) written out independently, un-normalised, solved by Clarabel.
-
-    Clarabel at a tight tolerance: an interior point answer is accurate to
-    about sqrt(tolerance) where a row is active with a zero multiplier.
-    """
+    """The QP of eq. (20) written out independently (un-normalised) and solved exactly."""
     model = controller.model
-    prog = MathematicalProgram()
-    u = prog.NewContinuousVariables(model.num_controls)
-    delta = prog.NewContinuousVariables(len(controller.clfs))
-    target = np.zeros(model.num_controls) if u_nom is None else np.asarray(u_nom)
-    prog.AddQuadraticCost(sum((ui - ti) ** 2 for ui, ti in zip(u, target)) + sum(
-        c.slack_weight * d * d for c, d in zip(controller.clfs, delta)))
-    for h in controller.hocbfs:
-        row = h.evaluate(x, parameters=PARAMETERS)
-        prog.AddLinearConstraint(sum(ai * ui for ai, ui in zip(row.a, u)) + row.c >= 0)
-    for c, d in zip(controller.clfs, delta):
-        _, a, const = c.evaluate(x, parameters=PARAMETERS)
-        prog.AddLinearConstraint(sum(ai * ui for ai, ui in zip(a, u)) + const <= d)
-    prog.AddBoundingBoxConstraint(model.u_min, model.u_max, u)
-    solver, options = ClarabelSolver(), SolverOptions()
-    for key in ("tol_gap_abs", "tol_gap_rel", "tol_feas"):
-        options.SetOption(solver.id(), key, 1e-12)
-    result = solver.Solve(prog, None, options)
-    assert result.is_success()
-    return result.GetSolution(u)
+    q, nc = model.num_controls, len(controller.clfs)
+    target = np.zeros(q) if u_nom is None else np.asarray(u_nom, dtype=float)
+    # z = (u, delta); cost |u - u_nom|^2 + sum w delta^2 (the constant dropped)
+    Q = 2.0 * np.diag([1.0] * q + [c.slack_weight for c in controller.clfs])
+    b = np.concatenate([-2.0 * target, np.zeros(nc)])
+    G, h = [], []
+    for hocbf in controller.hocbfs:  # a . u + c >= 0
+        row = hocbf.evaluate(x, parameters=PARAMETERS)
+        G.append(np.concatenate([row.a, np.zeros(nc)]))
+        h.append(-row.c)
+    for j, clf in enumerate(controller.clfs):  # a . u + c <= delta_j
+        _, a, c = clf.evaluate(x, parameters=PARAMETERS)
+        G.append(np.concatenate([-a, np.eye(nc)[j]]))
+        h.append(c)
+    for i in range(q):  # u_min <= u <= u_max
+        e = np.eye(q + nc)[i]
+        G += [e, -e]
+        h += [model.u_min[i], -model.u_max[i]]
+    z = solve_exactly(Q, b, np.array(G), np.array(h))
+    assert z is not None
+    return z[:q]
 
 
 def fixed_context(controller, x):

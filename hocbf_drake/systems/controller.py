@@ -3,8 +3,10 @@
 from dataclasses import dataclass
 
 import numpy as np
+from pydrake.symbolic import Variable
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+from hocbf_drake.compile import FunctionBuilder, as_expression
 from hocbf_drake.qp import HocbfClfQp, QpStatus
 
 __all__ = ["Diagnostics", "DiagnosticsLayout", "HocbfClfController", "InfeasibleQpError"]
@@ -123,8 +125,8 @@ class HocbfClfController(LeafSystem):
             "hold" keeps the last control and flags it on `diagnostics`.
         check_initial_state: at initialization, raise ValueError unless the
             state lies in C_1 ∩ ... ∩ C_m of every HOCBF.
-        solver: the QP solver, "osqp" or "clarabel" (see HocbfClfQp).
-        fallback: the solver tried when the first fails ("clarabel", "osqp", None).
+        solver: the QP solver, "clarabel" or "osqp" (see HocbfClfQp).
+        fallback: the solver tried when the first fails ("osqp", "clarabel", None).
 
     Raises:
         ValueError: bad dt, policy, duplicate names, or barriers of another model.
@@ -132,7 +134,7 @@ class HocbfClfController(LeafSystem):
 
     def __init__(self, *, model, hocbfs, clfs=(), dt, control_weight=None,
                  use_nominal_control=False, infeasibility_policy="stop",
-                 check_initial_state=True, solver="osqp", fallback="clarabel"):
+                 check_initial_state=True, solver="clarabel", fallback="osqp"):
         super().__init__()
         hocbfs, clfs = list(hocbfs), list(clfs)
         if not (np.isfinite(dt) and dt > 0):
@@ -165,9 +167,13 @@ class HocbfClfController(LeafSystem):
                                  for group, variables in model.parameters.items()]
         self._nominal_port = (self.DeclareVectorInputPort("nominal_control", q)
                               if use_nominal_control else None)
-        self._class_k_index = {
-            h.name: self.DeclareNumericParameter(BasicVector(h.class_k_defaults))
-            for h in hocbfs}
+        # All class-K parameters in one numeric parameter, barrier after barrier.
+        sizes = [h.class_k_defaults.size for h in hocbfs]
+        starts = np.cumsum([0, *sizes])
+        self._class_k_slices = {h.name: slice(starts[i], starts[i + 1])
+                                for i, h in enumerate(hocbfs)}
+        self._class_k_index = self.DeclareNumericParameter(BasicVector(
+            np.concatenate([h.class_k_defaults for h in hocbfs]) if hocbfs else np.zeros(0)))
         self._control_state = self.DeclareDiscreteState(q)
         self._diagnostics_state = self.DeclareDiscreteState(self.layout.size)
         self._control_port = self.DeclareStateOutputPort("control", self._control_state)
@@ -177,10 +183,14 @@ class HocbfClfController(LeafSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(
             period_sec=self._dt, offset_sec=0.0, update=self._update)
 
-        self._A = np.zeros((len(hocbfs), q))
-        self._c = np.zeros(len(hocbfs))
-        self._clf_A = np.zeros((len(clfs), q))
-        self._clf_c = np.zeros(len(clfs))
+        self._rows, self._index = _compile_rows(model, hocbfs, clfs, starts[-1])
+        self._qp_shape = (len(hocbfs) + len(clfs), q + len(clfs))
+        self._diag_psi = np.concatenate(
+            [np.arange(self.layout.psi[h.name].start, self.layout.psi[h.name].stop)
+             for h in hocbfs]).astype(int) if hocbfs else np.zeros(0, dtype=int)
+        self._diag_active = np.array([self.layout.active[h.name] for h in hocbfs], dtype=int)
+        self._diag_margin = np.array([self.layout.margin[h.name] for h in hocbfs], dtype=int)
+        self._diag_slack = np.array([self.layout.slack[c.name] for c in clfs], dtype=int)
 
     # Ports and parameters.
     def get_state_input_port(self):
@@ -241,17 +251,20 @@ class HocbfClfController(LeafSystem):
             name: the HOCBF's name.
             values: its flat class-K parameters.
         """
-        if name not in self._class_k_index:
-            raise ValueError(f"no HOCBF named {name!r}; have {list(self._class_k_index)}")
+        if name not in self._class_k_slices:
+            raise ValueError(f"no HOCBF named {name!r}; have {list(self._class_k_slices)}")
         hocbf = next(h for h in self._hocbfs if h.name == name)
         values = hocbf.check_class_k_parameters(values)
-        self._own_context(context).get_mutable_numeric_parameter(
-            self._class_k_index[name]).SetFromVector(values)
+        parameter = self._own_context(context).get_mutable_numeric_parameter(
+            self._class_k_index)
+        parameter.get_mutable_value()[self._class_k_slices[name]] = values
 
     def get_class_k_parameters(self, context, name):
         """The flat class-K parameters of one HOCBF (own or root context)."""
+        if name not in self._class_k_slices:
+            raise ValueError(f"no HOCBF named {name!r}; have {list(self._class_k_slices)}")
         return self._own_context(context).get_numeric_parameter(
-            self._class_k_index[name]).CopyToVector()
+            self._class_k_index).CopyToVector()[self._class_k_slices[name]]
 
     # The QP step.
     def _inputs(self, context):
@@ -271,47 +284,38 @@ class HocbfClfController(LeafSystem):
     def _update(self, context, discrete_state):
         x, theta = self._inputs(context)
         t = context.get_time()
+        k = context.get_numeric_parameter(self._class_k_index).value()
+        rows = np.array(self._rows(x.tolist(), [t] if self._model.time is not None else [],
+                                   theta.tolist(), k.tolist()))
+        ix = self._index
         diag = np.zeros(self.layout.size)
         diag[self.layout.time] = t
-        finite = np.isfinite(x).all() and np.isfinite(theta).all()
-        result = None
-        if finite:
-            xl, pl = x.tolist(), theta.tolist()
-            tl = [t] if self._model.time is not None else []
-            for i, h in enumerate(self._hocbfs):
-                k = context.get_numeric_parameter(self._class_k_index[h.name]).value().tolist()
-                out = h.row_function(xl, tl, pl, k)
-                m = h.relative_degree
-                diag[self.layout.psi[h.name]] = out[:m]
-                self._c[i] = out[m]
-                self._A[i] = out[m + 1:]
-            for j, clf in enumerate(self._clfs):
-                out = clf.row_function(xl, tl, pl)
-                self._clf_c[j] = out[1]
-                self._clf_A[j] = out[2:]
+        diag[self._diag_psi] = rows[ix.psi]
+        if np.isfinite(rows).all():
             u_nom = (self._nominal_port.Eval(context) if self._nominal_port is not None
                      else None)
-            result = self._qp.solve(self._A, self._c, self._clf_A, self._clf_c, u_nom)
-        status = result.status if result is not None else QpStatus.NON_FINITE
+            result = self._qp.solve_rows(rows[ix.rows].reshape(self._qp_shape), rows[ix.bounds],
+                                         u_nom)
+            status = result.status
+        else:
+            status = QpStatus.NON_FINITE
         diag[self.layout.status] = status
         if status == QpStatus.SOLVED:
-            for j, clf in enumerate(self._clfs):
-                diag[self.layout.slack[clf.name]] = result.slacks[j]
-            for i, h in enumerate(self._hocbfs):
-                diag[self.layout.active[h.name]] = result.active[i]
-                diag[self.layout.margin[h.name]] = result.margins[i]
+            diag[self._diag_slack] = result.slacks
+            diag[self._diag_active] = result.active
+            diag[self._diag_margin] = result.margins
             discrete_state.set_value(self._control_state, result.u)
             discrete_state.set_value(self._diagnostics_state, diag)
             return
         if self._policy == "stop":
-            raise self._error(t, x, theta, status)
+            raise self._error(t, x, theta, status, rows[ix.barrier_a].reshape(
+                len(self._hocbfs), self._model.num_controls), rows[ix.barrier_c])
         diag[self.layout.held] = 1.0
-        for h in self._hocbfs:
-            diag[self.layout.margin[h.name]] = np.nan
+        diag[self._diag_margin] = np.nan
         discrete_state.set_value(self._diagnostics_state, diag)
         # The control keeps its last value (policy "hold").
 
-    def _error(self, t, x, theta, status):
+    def _error(self, t, x, theta, status, A, c):
         conflicts = []
         if status == QpStatus.NON_FINITE:
             if not np.isfinite(x).all():
@@ -320,22 +324,22 @@ class HocbfClfController(LeafSystem):
                 conflicts.append(f"a parameter input holds non-finite values {theta.tolist()}")
             else:
                 for i, h in enumerate(self._hocbfs):
-                    if not (np.isfinite(self._A[i]).all() and np.isfinite(self._c[i])):
+                    if not (np.isfinite(A[i]).all() and np.isfinite(c[i])):
                         conflicts.append(
-                            f"the HOCBF {h.name!r} row is not finite: a={self._A[i].tolist()},"
-                            f" c={float(self._c[i])!r}")
+                            f"the HOCBF {h.name!r} row is not finite: a={A[i].tolist()},"
+                            f" c={float(c[i])!r}")
                 conflicts = conflicts or ["a CLF row or the nominal control is not finite"]
         else:
-            margins = self._qp.margins_within_bounds(self._A, self._c)
+            margins = self._qp.margins_within_bounds(A, c)
             for i, h in enumerate(self._hocbfs):
                 if margins[i] < 0:
                     conflicts.append(
-                        f"the HOCBF {h.name!r} row {self._A[i].tolist()} . u + {float(self._c[i])!r}"
+                        f"the HOCBF {h.name!r} row {A[i].tolist()} . u + {float(c[i])!r}"
                         f" >= 0 cannot hold within the control bound (best value "
                         f"{float(margins[i])!r})")
             if not conflicts:
                 rows = ", ".join(
-                    f"{h.name!r}: {self._A[i].tolist()} . u + {float(self._c[i])!r} >= 0"
+                    f"{h.name!r}: {A[i].tolist()} . u + {float(c[i])!r} >= 0"
                     for i, h in enumerate(self._hocbfs))
                 conflicts.append(
                     f"the HOCBF rows together conflict with the control bound "
@@ -344,3 +348,55 @@ class HocbfClfController(LeafSystem):
                    + "; ".join(conflicts))
         return InfeasibleQpError(message, time=t, state=x.copy(), status=status,
                                  conflicts=conflicts)
+
+
+@dataclass(frozen=True)
+class _RowIndex:
+    """Where each quantity sits in the output of the compiled rows."""
+
+    psi: np.ndarray  # every HOCBF's psi_0..psi_{m-1}, barrier after barrier
+    barrier_c: np.ndarray  # c of each HOCBF row, as derived
+    barrier_a: np.ndarray  # a of each HOCBF row (nb x q, flat)
+    rows: np.ndarray  # the unit-norm QP rows G (nb + nc) x (q + nc), flat
+    bounds: np.ndarray  # their right-hand sides h
+
+
+def _compile_rows(model, hocbfs, clfs, num_class_k):
+    """One compiled function for every row (shared subexpressions); its index.
+
+    Besides psi, a and c, it writes the rows as the QP takes them, scaled to
+    unit norm in u (HOCBF: `(a u + c) / |a| >= 0`; CLF: `(delta - a u - c) / n
+    >= 0`, n = sqrt(|a|^2 + 1)), in plain float arithmetic.
+    """
+    nc = len(clfs)
+    k_vars = [Variable(f"k{i}") for i in range(num_class_k)]
+    builder = FunctionBuilder("rows", [*model.argument_groups(), k_vars])
+    k_names = builder.compute([as_expression(v) for v in k_vars])
+    names, psi, bc, ba, rows, bounds = [], [], [], [], [], []
+
+    def put(values):
+        names.extend(values)
+        return list(range(len(names) - len(values), len(names)))
+
+    offset = 0
+    for h in hocbfs:
+        size = h.class_k_defaults.size
+        out = h.emit_row(builder, k_names[offset:offset + size])  # psi..., c, a...
+        offset += size
+        m = h.relative_degree
+        c, a = out[m], out[m + 1:]
+        psi += put(out[:m])
+        bc += put([c])
+        ba += put(a)
+        norm = builder.line(f"({' + '.join(f'{x} * {x}' for x in a)}) ** 0.5 or 1.0")
+        rows += put([builder.line(f"{x} / {norm}") for x in a] + ["0.0"] * nc)
+        bounds += put([builder.line(f"-{c} / {norm}")])
+    for j, clf in enumerate(clfs):
+        _, c, *a = clf.emit_row(builder)  # V, c, a...
+        norm = builder.line(f"({' + '.join(f'{x} * {x}' for x in a)} + 1.0) ** 0.5")
+        slack = ["0.0"] * nc
+        slack[j] = builder.line(f"1.0 / {norm}")
+        rows += put([builder.line(f"-{x} / {norm}") for x in a] + slack)
+        bounds += put([builder.line(f"{c} / {norm}")])
+    index = _RowIndex(*(np.array(v, dtype=int) for v in (psi, bc, ba, rows, bounds)))
+    return builder.build(names), index
