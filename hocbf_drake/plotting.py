@@ -253,3 +253,156 @@ def format_table(rows, columns):
     lines = [headers, ["-" * w for w in widths], *cells]
     return "\n".join("  ".join(c.rjust(w) for c, w in zip(line, widths)).rstrip()
                      for line in lines)
+
+
+# --- robot navigation (the paper's Fig. 3) -----------------------------------
+
+__all__ += ["RobotPath", "plot_robot_paths"]
+
+_PATH_COLORS = ("black", "tab:red", "tab:blue", "tab:green", "tab:purple", "tab:orange",
+                "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:gray")
+
+
+@dataclass
+class RobotPath:
+    """One x-y trajectory in a robot navigation plot.
+
+    Attributes:
+        label: the legend text, or None for no legend entry.
+        xy: (N, >= 2) positions (x, y) in m; further columns are ignored, so
+            a RobotResult's `x` can be passed as it is.
+        feasible: False if the run ended at an infeasible QP; its last point
+            is then marked with a red cross ("QP infeasible, stopped here").
+        stopped: True if the robot came to rest (v = 0) before the end of the
+            run; its last point is marked with a square.
+        color: a matplotlib colour, or None to take the next one of a cycle.
+        linestyle: a matplotlib line style.
+        linewidth: the line width (wider lines under narrower ones show
+            paths that coincide).
+    """
+
+    label: str | None
+    xy: np.ndarray
+    feasible: bool = True
+    stopped: bool = False
+    color: str | None = None
+    linestyle: str = "-"
+    linewidth: float = 1.6
+
+
+def _robot_xy(run):
+    xy = np.asarray(run.xy, float)
+    if xy.size == 0:
+        return np.empty((0, 2))
+    if xy.ndim != 2 or xy.shape[1] < 2:
+        raise ValueError(f"run {run.label!r}: xy has shape {xy.shape}, expected (N, >= 2)")
+    return xy
+
+
+def plot_robot_paths(runs, *, title, obstacles, destinations, start=None,
+                     obstacle_colors=None, style_key=None, legend_columns=1, xlim=None,
+                     ylim=None, figsize=None, path=None):
+    """Robot trajectories in the plane around circular obstacles (Fig. 3).
+
+    Each obstacle is drawn twice: its barrier radius r (solid, the circle
+    b = 0 of the HOCBF) and its actual size (dashed; r - 1 unless given).
+    Starts are marked with a triangle, destinations with stars; a run whose
+    QP became infeasible ends in a red cross, a run that came to rest ends
+    in a square. The axes have equal aspect and are in metres.
+
+    Args:
+        runs: RobotPath objects.
+        title: the figure title.
+        obstacles: (xo, yo, r) or (xo, yo, r, r_actual) tuples.
+        destinations: (xd, yd) tuples.
+        start: (x, y) of a common start, or None to mark each run's first point.
+        obstacle_colors: one colour per obstacle (default grey).
+        style_key: (linestyle, text) pairs explained in the legend with grey
+            lines (e.g. what solid and dashed mean), or None.
+        legend_columns: columns of the legend.
+        xlim, ylim: axis limits, or None to fit the data.
+        figsize: the figure size in inches; None sizes it to the data's aspect.
+        path: where to save, or None.
+
+    Returns:
+        The Figure.
+    """
+    runs, obstacles = list(runs), [tuple(float(v) for v in o) for o in obstacles]
+    destinations = [tuple(float(v) for v in d) for d in destinations]
+    if not runs:
+        raise ValueError("plot_robot_paths needs at least one run")
+    for o in obstacles:
+        if len(o) not in (3, 4) or not o[2] > 0:
+            raise ValueError(f"obstacle {o!r} must be (xo, yo, r) or (xo, yo, r, r_actual), r > 0")
+    if obstacle_colors is not None and len(obstacle_colors) != len(obstacles):
+        raise ValueError(f"{len(obstacle_colors)} obstacle colours for {len(obstacles)} obstacles")
+    paths = [_robot_xy(run) for run in runs]
+    if figsize is None:
+        pts = np.vstack([xy[:, :2] for xy in paths] + [np.array(destinations).reshape(-1, 2)]
+                        + [np.array([[o[0] - o[2], o[1] - o[2]], [o[0] + o[2], o[1] + o[2]]])
+                           for o in obstacles])
+        span_x = (xlim[1] - xlim[0]) if xlim is not None else np.ptp(pts[:, 0]) + 4.0
+        span_y = (ylim[1] - ylim[0]) if ylim is not None else np.ptp(pts[:, 1]) + 4.0
+        width = 6.5
+        figsize = (width + 4.0, float(np.clip(width * span_y / span_x + 1.4, 3.5, 10.0)))
+    fig, ax = new_figure(figsize=figsize)
+    theta = np.linspace(0.0, 2.0 * np.pi, 361)
+    for j, o in enumerate(obstacles):
+        xo, yo, r = o[:3]
+        actual = o[3] if len(o) == 4 else r - 1.0
+        color = obstacle_colors[j] if obstacle_colors is not None else "0.35"
+        ax.plot(xo + r * np.cos(theta), yo + r * np.sin(theta), "-", color=color, lw=1.3,
+                label="barrier radius r (b = 0)" if j == 0 else None)
+        if actual > 0:
+            ax.fill(xo + actual * np.cos(theta), yo + actual * np.sin(theta),
+                    color=color, alpha=0.08, lw=0)
+            ax.plot(xo + actual * np.cos(theta), yo + actual * np.sin(theta), "--",
+                    color=color, lw=1.0, label="actual obstacle size" if j == 0 else None)
+    marked = {"infeasible": False, "stopped": False}
+    run_handles, marker_handles = [], []
+    for i, (run, xy) in enumerate(zip(runs, paths)):
+        color = run.color or _PATH_COLORS[i % len(_PATH_COLORS)]
+        z = 3.0 - i / len(runs)  # the first run on top
+        if run.label is not None:  # the legend shows a solid line in the run's colour
+            run_handles += ax.plot([], [], "-", color=color, lw=max(1.8, run.linewidth),
+                                   label=run.label)
+        if len(xy) == 0:
+            continue
+        ax.plot(xy[:, 0], xy[:, 1], linestyle=run.linestyle, color=color, lw=run.linewidth,
+                zorder=z)
+        if start is None:
+            ax.plot(*xy[0, :2], "^", color=color, ms=7, zorder=z)
+        if not run.feasible:
+            marker_handles += ax.plot(
+                *xy[-1, :2], "X", color="red", mec="black", mew=0.6, ms=11, zorder=5,
+                label=None if marked["infeasible"] else "QP infeasible (run stops here)")
+            marked["infeasible"] = True
+        elif run.stopped:
+            marker_handles += ax.plot(
+                *xy[-1, :2], "s", color=color, mec="black", mew=0.6, ms=7, zorder=z + 2,
+                label=None if marked["stopped"] else "came to rest (v = 0)")
+            marked["stopped"] = True
+    if start is not None:
+        ax.plot(*start, "^", color="black", ms=9, label="start", zorder=6)
+    for j, d in enumerate(destinations):
+        ax.plot(*d, "*", color="gold", mec="black", mew=0.7, ms=13, zorder=6,
+                label="destination" if j == 0 else None)
+    key_handles = [ax.plot([], [], linestyle=style, color="0.4", lw=1.6, label=text)[0]
+                   for style, text in style_key or ()]
+    ax.set_aspect("equal", adjustable="box")
+    if xlim is not None:
+        ax.set_xlim(*xlim)
+    if ylim is not None:
+        ax.set_ylim(*ylim)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.grid(True, alpha=0.3)
+    handles, _ = ax.get_legend_handles_labels()
+    first = run_handles + key_handles + marker_handles
+    handles = first + [h for h in handles if h not in first]
+    ax.legend(handles=[h for h in handles if not h.get_label().startswith("_")], fontsize=7,
+              ncols=legend_columns, loc="center left", bbox_to_anchor=(1.01, 0.5))
+    fig.suptitle(title, fontsize=10)
+    if path is not None:
+        save_figure(fig, path)
+    return fig

@@ -226,7 +226,7 @@ class HocbfClfQp:
             self._b[:q] = -2.0 * self._H @ u_nominal
             self._cost.UpdateCoefficients(self._Q, self._b)
         if self._constraint is not None:
-            self._constraint.UpdateCoefficients(G[:nr], h[:nr], self._upper)
+            self._constraint.UpdateCoefficients(G[:nr], self._presolve(G, h), self._upper)
 
         proven_infeasible = False
         for name, solver, options in self._solvers:
@@ -241,6 +241,21 @@ class HocbfClfQp:
                     SolutionResult.kInfeasibleOrUnbounded):
                 proven_infeasible = True
         return self._failed(QpStatus.INFEASIBLE if proven_infeasible else QpStatus.SOLVER_FAILED)
+
+    def _presolve(self, G, h):
+        """The rows' lower bounds for the solver, -inf where a HOCBF row holds for every u in U.
+
+        Such a row cannot be active, and its bound can be enormous (alpha of a
+        large b with a large power): dropping it keeps the solver's data
+        well scaled. Verification and polishing still use every row.
+        """
+        nb, q = self._nb, self._q
+        bounds = h[:self._rows].copy()
+        a = G[:nb, :q]
+        with np.errstate(invalid="ignore"):
+            worst = np.where(a > 0.0, a * self._u_min, np.where(a < 0.0, a * self._u_max, 0.0))
+        bounds[:nb][worst.sum(axis=1) >= h[:nb]] = -np.inf
+        return bounds
 
     def _answer(self, z, residual, name):
         polished = self._polish(residual)

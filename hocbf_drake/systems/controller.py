@@ -76,6 +76,13 @@ class DiagnosticsLayout:
         start += len(hocbfs)
         self.margin = {h.name: start + i for i, h in enumerate(hocbfs)}
         self.size = start + len(hocbfs)
+        # The same positions as index arrays, in barrier (CLF) order.
+        self.psi_indices = np.array(
+            [i for h in hocbfs for i in range(self.psi[h.name].start, self.psi[h.name].stop)],
+            dtype=int)
+        self.active_indices = np.array(list(self.active.values()), dtype=int)
+        self.margin_indices = np.array(list(self.margin.values()), dtype=int)
+        self.slack_indices = np.array(list(self.slack.values()), dtype=int)
 
     def unpack(self, vector):
         """A Diagnostics from one diagnostics vector."""
@@ -185,12 +192,6 @@ class HocbfClfController(LeafSystem):
 
         self._rows, self._index = _compile_rows(model, hocbfs, clfs, starts[-1])
         self._qp_shape = (len(hocbfs) + len(clfs), q + len(clfs))
-        self._diag_psi = np.concatenate(
-            [np.arange(self.layout.psi[h.name].start, self.layout.psi[h.name].stop)
-             for h in hocbfs]).astype(int) if hocbfs else np.zeros(0, dtype=int)
-        self._diag_active = np.array([self.layout.active[h.name] for h in hocbfs], dtype=int)
-        self._diag_margin = np.array([self.layout.margin[h.name] for h in hocbfs], dtype=int)
-        self._diag_slack = np.array([self.layout.slack[c.name] for c in clfs], dtype=int)
 
     # Ports and parameters.
     def get_state_input_port(self):
@@ -290,7 +291,7 @@ class HocbfClfController(LeafSystem):
         ix = self._index
         diag = np.zeros(self.layout.size)
         diag[self.layout.time] = t
-        diag[self._diag_psi] = rows[ix.psi]
+        diag[self.layout.psi_indices] = rows[ix.psi]
         if np.isfinite(rows).all():
             u_nom = (self._nominal_port.Eval(context) if self._nominal_port is not None
                      else None)
@@ -301,9 +302,9 @@ class HocbfClfController(LeafSystem):
             status = QpStatus.NON_FINITE
         diag[self.layout.status] = status
         if status == QpStatus.SOLVED:
-            diag[self._diag_slack] = result.slacks
-            diag[self._diag_active] = result.active
-            diag[self._diag_margin] = result.margins
+            diag[self.layout.slack_indices] = result.slacks
+            diag[self.layout.active_indices] = result.active
+            diag[self.layout.margin_indices] = result.margins
             discrete_state.set_value(self._control_state, result.u)
             discrete_state.set_value(self._diagnostics_state, diag)
             return
@@ -311,7 +312,7 @@ class HocbfClfController(LeafSystem):
             raise self._error(t, x, theta, status, rows[ix.barrier_a].reshape(
                 len(self._hocbfs), self._model.num_controls), rows[ix.barrier_c])
         diag[self.layout.held] = 1.0
-        diag[self._diag_margin] = np.nan
+        diag[self.layout.margin_indices] = np.nan
         discrete_state.set_value(self._diagnostics_state, diag)
         # The control keeps its last value (policy "hold").
 
