@@ -80,7 +80,7 @@ TARGET_NAIVE_OVER_UPDATE = 4.0
 
 # The unicycle scene: the "unknown environment" obstacles (barrier radii) and
 # the robot case study's destination.
-OBSTACLES = [32.0, 25.0, 7.0, 28.0, 35.0, 6.0, 30.0, 40.0, 7.0]
+OBSTACLES = [32.0, 25.0, 7.0, 1.0, 28.0, 35.0, 6.0, 1.0, 30.0, 40.0, 7.0, 1.0]
 DESTINATION = [45.0, 25.0000001]
 PAPER_CLASS_K = ((0.7535, 1.0046), (0.6664, 1.0267))
 
@@ -294,7 +294,7 @@ def make_unicycle_case(rng, count):
     hocbfs += speed_hocbfs(model)
     clfs = [heading_clf(model), speed_clf(model)]
     controller = HocbfClfController(model=model, hocbfs=hocbfs, clfs=clfs, dt=0.1)
-    centres = np.reshape(OBSTACLES, (3, 3))
+    centres = np.reshape(OBSTACLES, (3, 4))[:, :3]
 
     def sampler(r):  # at least 1 m clear of every barrier circle, left of the goal, 0 < v < 2
         while True:

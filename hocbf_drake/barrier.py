@@ -63,6 +63,9 @@ class HOCBF:
         state_samples: `(low, high)` arrays bounding the states on which the
             relative degree is checked numerically (default +-10 on each).
         seed: the seed of those samples.
+        enabled: an expression in the model's parameters (and state, time);
+            the row constrains the QP only where it is > 0.5 (an obstacle slot
+            with a valid flag, say). Default: always.
 
     Raises:
         ValueError: b uses unknown variables; `L_g L_f^k b` vanishes for every
@@ -70,12 +73,19 @@ class HOCBF:
             `len(class_k)` is not the relative degree.
     """
 
-    def __init__(self, model, b, *, class_k, name="hocbf", state_samples=None, seed=0):
+    def __init__(self, model, b, *, class_k, name="hocbf", state_samples=None, seed=0,
+                 enabled=None):
         self.model = model
         self.name = name
         b = as_expression(b)
         model.check_variables(b, f"the barrier {name!r}")
         self.b = b
+        self.enabled = None
+        if enabled is not None:
+            self.enabled = as_expression(enabled)
+            model.check_variables(self.enabled, f"the barrier {name!r} enabled")
+            self._enabled_function = compile_expressions(
+                [self.enabled], model.argument_groups(), name="enabled")
         self._samples = _samples(model, state_samples, seed)
         derivatives = [b]  # b_k = (L_f + d/dt)^k b
         for k in range(model.num_states):
@@ -197,8 +207,20 @@ class HOCBF:
         m = self.relative_degree
         return HocbfRow(a=np.array(out[m + 1:]), c=out[m], psi=np.array(out[:m]))
 
+    def is_enabled(self, x, t=0.0, parameters=None):
+        """False where the `enabled` expression says the row does not apply."""
+        if self.enabled is None:
+            return True
+        args = self.model.numeric_arguments(x, t, parameters)
+        return self._enabled_function(*args)[0] > 0.5
+
     def check_initial_state(self, x, t=0.0, parameters=None, class_k_parameters=None):
-        """Raises ValueError unless x lies in C_1 ∩ ... ∩ C_m (all psi_i >= 0)."""
+        """Raises ValueError unless x lies in C_1 ∩ ... ∩ C_m (all psi_i >= 0).
+
+        A barrier that is not enabled at x is not checked.
+        """
+        if not self.is_enabled(x, t, parameters):
+            return
         psi = self.evaluate(x, t, parameters, class_k_parameters).psi
         bad = np.flatnonzero(~(psi >= 0.0))
         if bad.size:

@@ -211,13 +211,14 @@ class HocbfClfQp:
 
         The fast path of `solve`, for callers (the controller) that compute
         the unit-norm rows themselves: rows is (nb + nc) x (q + nc), HOCBF
-        rows first, then CLF rows, z = (u, delta).
+        rows first, then CLF rows, z = (u, delta). A bound of -inf switches
+        a row off (its row must then be finite, e.g. zeros).
         """
         q, nr = self._q, self._rows
         G, h = self._G, self._h
         G[:nr] = rows
         h[:nr] = bounds
-        if not (np.isfinite(h[:nr]).all() and np.isfinite(G[:nr]).all()):
+        if not (np.isfinite(G[:nr]).all() and (h[:nr] < np.inf).all()):  # NaN fails too
             return self._failed(QpStatus.NON_FINITE)
         if u_nominal is not None:
             u_nominal = np.asarray(u_nominal, dtype=float).reshape(q)

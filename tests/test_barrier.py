@@ -28,7 +28,7 @@ def test_unicycle_obstacle_row(form, state):
     hocbf = obstacle_hocbf(model, 0, form=form,
                            class_k=[ClassK.power(p1, q1), ClassK.power(p2, q2)])
     xo, yo, r = 32.0, 25.0, 7.0
-    row = hocbf.evaluate(state, parameters={"obstacles": [xo, yo, r], "destination": [45, 25]})
+    row = hocbf.evaluate(state, parameters={"obstacles": [xo, yo, r, 1.0], "destination": [45, 25]})
     x, y, th, v = state
     dx, dy = x - xo, y - yo
     if form == "squared":

@@ -17,7 +17,7 @@ from hocbf_drake.scenarios.acc import AccConfig
 from hocbf_drake.systems import ControlAffinePlant, HocbfClfController
 from tests.exact_qp import solve_exactly
 
-OBSTACLES = [32.0, 25.0, 7.0, 20.0, 33.0, 4.0]
+OBSTACLES = [32.0, 25.0, 7.0, 1.0, 20.0, 33.0, 4.0, 1.0]
 DESTINATION = [45.0, 25.0000001]
 PARAMETERS = {"obstacles": OBSTACLES, "destination": DESTINATION}
 

@@ -24,6 +24,8 @@ class ClosedLoop:
             sampling every dt.
         parameter_sources: {group: ConstantVectorSource} for the run-time
             parameter groups given values at build time.
+        plant_parameters: the values of the model's parameters the plant uses.
+        extras: what the `extra` function of make_closed_loop_diagram added.
     """
 
     diagram: Diagram
@@ -34,6 +36,7 @@ class ClosedLoop:
     diagnostics_logger: VectorLogSink
     parameter_sources: dict = field(default_factory=dict)
     plant_parameters: np.ndarray | None = None
+    extras: dict = field(default_factory=dict)
 
     def set_initial_state(self, context, x):
         """Sets the plant state (and its parameters) in a root context of `diagram`."""
@@ -43,7 +46,8 @@ class ClosedLoop:
             self.plant.set_parameters(plant_context, self.plant_parameters)
 
 
-def make_closed_loop_diagram(*, controller, parameter_values=None, name="closed_loop"):
+def make_closed_loop_diagram(*, controller, parameter_values=None, extra=None,
+                             name="closed_loop"):
     """Wires a ControlAffinePlant of the controller's model to the controller.
 
     Args:
@@ -52,6 +56,9 @@ def make_closed_loop_diagram(*, controller, parameter_values=None, name="closed_
             constant (ConstantVectorSource); groups not given here become
             inputs of the Diagram, named after the group. The plant uses the
             same values when its f or g depend on parameters.
+        extra: a function `extra(builder, plant, controller) -> dict` that
+            adds and wires more systems (a sensor feeding the "obstacles"
+            port, say); its dict comes back as `ClosedLoop.extras`.
         name: the Diagram's name.
 
     Returns:
@@ -70,18 +77,20 @@ def make_closed_loop_diagram(*, controller, parameter_values=None, name="closed_
     builder.Connect(controller.get_control_output_port(), plant.get_control_input_port())
     sources = {}
     for group, variables in model.parameters.items():
-        port = controller.get_parameter_input_port(group)
         if group in parameter_values:
             value = np.asarray(parameter_values[group], dtype=float).reshape(-1)
             if value.size != variables.size:
                 raise ValueError(f"parameter group {group!r} has {variables.size} entries, "
                                  f"got {value.tolist()}")
             sources[group] = builder.AddNamedSystem(group, ConstantVectorSource(value))
-            builder.Connect(sources[group].get_output_port(), port)
-        else:
-            builder.ExportInput(port, group)
-    if controller.uses_nominal_control:
-        builder.ExportInput(controller.get_nominal_control_input_port(), "nominal_control")
+            builder.Connect(sources[group].get_output_port(),
+                            controller.get_parameter_input_port(group))
+    extras = extra(builder, plant, controller) if extra is not None else {}
+    for port in [controller.get_parameter_input_port(g) for g in model.parameters] + (
+            [controller.get_nominal_control_input_port()] if controller.uses_nominal_control
+            else []):
+        if not builder.IsConnectedOrExported(port):
+            builder.ExportInput(port, port.get_name())
     dt = controller.dt
     loggers = [LogVectorOutput(port, builder, publish_period=dt) for port in (
         plant.get_state_output_port(), controller.get_control_output_port(),
@@ -95,4 +104,4 @@ def make_closed_loop_diagram(*, controller, parameter_values=None, name="closed_
         plant_parameters = np.concatenate(  # the plant sees the controller's values
             [np.asarray(parameter_values[g], dtype=float).reshape(-1) for g in model.parameters])
     return ClosedLoop(diagram, plant, controller, *loggers, parameter_sources=sources,
-                      plant_parameters=plant_parameters)
+                      plant_parameters=plant_parameters, extras=extras)

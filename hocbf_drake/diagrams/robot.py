@@ -3,12 +3,12 @@
 Paper Section V-B: `xdot = v cos(theta)`, `ydot = v sin(theta)`,
 `thetadot = u1`, `vdot = u2`; state (x, y, theta, v), control (u1, u2) =
 (turn rate, acceleration). Obstacles and the destination are run-time
-parameters: groups "obstacles" (xo_i, yo_i, r_i for each obstacle slot) and
-"destination" (xd, yd).
+parameters: groups "obstacles" (xo_i, yo_i, r_i, valid_i for each obstacle
+slot; a slot's row applies only while valid_i > 0.5) and "destination" (xd, yd).
 """
 
 import numpy as np
-from pydrake.symbolic import Variable, atan, cos, sin, sqrt
+from pydrake.symbolic import Variable, atan, atan2, cos, if_then_else, sin, sqrt
 
 from hocbf_drake.barrier import HOCBF
 from hocbf_drake.class_k import ClassK
@@ -19,6 +19,8 @@ from hocbf_drake.systems.controller import HocbfClfController
 
 __all__ = [
     "BARRIER_FORMS",
+    "HEADING_FORMS",
+    "SPEED_TARGETS",
     "heading_clf",
     "make_robot_diagram",
     "obstacle_hocbf",
@@ -31,12 +33,17 @@ BARRIER_FORMS = ("squared", "distance")
 
 
 def unicycle_model(*, num_obstacles=1, u_min=(-0.2, -0.5), u_max=(0.2, 0.5)):
-    """The unicycle ControlAffineModel with obstacle and destination parameters."""
+    """The unicycle ControlAffineModel with obstacle slots and a destination.
+
+    Args:
+        num_obstacles: the number of obstacle slots, 4 parameters each.
+        u_min, u_max: the bounds on (u1, u2).
+    """
     if int(num_obstacles) != num_obstacles or num_obstacles < 0:
         raise ValueError(f"num_obstacles={num_obstacles!r} must be a whole number >= 0")
     x, y, theta, v = (Variable(n) for n in ("x", "y", "theta", "v"))
     obstacles = [Variable(f"{n}{i}") for i in range(int(num_obstacles))
-                 for n in ("xo", "yo", "r")]
+                 for n in ("xo", "yo", "r", "valid")]
     destination = [Variable("xd"), Variable("yd")]
     return ControlAffineModel(
         state=[x, y, theta, v],
@@ -52,14 +59,15 @@ def obstacle_hocbf(model, index, *, class_k, form="squared", name=None):
 
     form "squared": `b = (x - xo)^2 + (y - yo)^2 - r^2` (the paper's text);
     form "distance": `b = sqrt((x - xo)^2 + (y - yo)^2) - r` (the authors' code).
+    The row applies only while the slot's valid flag is set.
     """
     if form not in BARRIER_FORMS:
         raise ValueError(f"form={form!r} must be one of {BARRIER_FORMS}")
     x, y = model.state[0], model.state[1]
-    xo, yo, r = model.parameters["obstacles"][3 * index:3 * index + 3]
+    xo, yo, r, valid = model.parameters["obstacles"][4 * index:4 * index + 4]
     squared = (x - xo) ** 2 + (y - yo) ** 2
     b = squared - r**2 if form == "squared" else sqrt(squared) - r
-    return HOCBF(model, b, class_k=class_k, name=name or f"obstacle_{index}")
+    return HOCBF(model, b, class_k=class_k, name=name or f"obstacle_{index}", enabled=valid)
 
 
 def speed_hocbfs(model, *, v_min=0.0, v_max=2.0, p=1.0):
@@ -69,18 +77,43 @@ def speed_hocbfs(model, *, v_min=0.0, v_max=2.0, p=1.0):
             HOCBF(model, v - v_min, class_k=[ClassK.linear(p)], name="speed_min")]
 
 
-def heading_clf(model, *, rate=10.0, slack_weight=1.0):
-    """`V1 = (theta - atan((yd - y) / (xd - x)))^2` (paper Section V-B)."""
+HEADING_FORMS = ("atan", "wrapped")
+SPEED_TARGETS = ("constant", "proportional")
+
+
+def heading_clf(model, *, rate=10.0, slack_weight=1.0, form="atan"):
+    """The heading CLF.
+
+    form "atan": `V1 = (theta - atan((yd - y) / (xd - x)))^2` (paper Section V-B);
+    form "wrapped": the error to `atan2(yd - y, xd - x)` wrapped into (-pi, pi]
+    (the authors' code, which jumps to +-pi), written `atan2(sin e, cos e)`.
+    """
+    if form not in HEADING_FORMS:
+        raise ValueError(f"heading form={form!r} must be one of {HEADING_FORMS}")
     x, y, theta = model.state[:3]
     xd, yd = model.parameters["destination"]
-    return CLF(model, (theta - atan((yd - y) / (xd - x))) ** 2, rate=rate,
-               slack_weight=slack_weight, name="heading")
+    if form == "atan":
+        error = theta - atan((yd - y) / (xd - x))
+    else:
+        e = theta - atan2(yd - y, xd - x)
+        error = atan2(sin(e), cos(e))
+    return CLF(model, error**2, rate=rate, slack_weight=slack_weight, name="heading")
 
 
-def speed_clf(model, *, vd=2.0, rate=10.0, slack_weight=1.0):
-    """`V2 = (v - vd)^2`."""
-    return CLF(model, (model.state[3] - vd) ** 2, rate=rate, slack_weight=slack_weight,
-               name="speed")
+def speed_clf(model, *, vd=2.0, rate=10.0, slack_weight=1.0, target="constant"):
+    """`V2 = (v - vd)^2`.
+
+    target "constant": vd as given; "proportional" (the authors' code):
+    `vd = 0.2 * distance to the destination`, and 0 within 1 m of it.
+    """
+    if target not in SPEED_TARGETS:
+        raise ValueError(f"speed target={target!r} must be one of {SPEED_TARGETS}")
+    x, y, _, v = model.state
+    if target == "proportional":
+        xd, yd = model.parameters["destination"]
+        distance = sqrt((xd - x) ** 2 + (yd - y) ** 2)
+        vd = if_then_else(distance < 1.0, 0.0 * distance, 0.2 * distance)
+    return CLF(model, (v - vd) ** 2, rate=rate, slack_weight=slack_weight, name="speed")
 
 
 def make_robot_diagram(config, *, infeasibility_policy="stop"):
@@ -109,5 +142,5 @@ def make_robot_diagram(config, *, infeasibility_policy="stop"):
         dt=config.dt, infeasibility_policy=infeasibility_policy)
     return make_closed_loop_diagram(
         controller=controller, name="robot",
-        parameter_values={"obstacles": [*config.obstacle, config.radius],
+        parameter_values={"obstacles": [*config.obstacle, config.radius, 1.0],
                           "destination": config.destination})

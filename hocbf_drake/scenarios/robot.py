@@ -107,7 +107,7 @@ class RobotResult(SimulationResult):
 
 
 def _parameters(config):
-    return {"obstacles": [*config.obstacle, config.radius],
+    return {"obstacles": [*config.obstacle, config.radius, 1.0],
             "destination": list(config.destination)}
 
 

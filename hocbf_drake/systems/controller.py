@@ -191,7 +191,6 @@ class HocbfClfController(LeafSystem):
             period_sec=self._dt, offset_sec=0.0, update=self._update)
 
         self._rows, self._index = _compile_rows(model, hocbfs, clfs, starts[-1])
-        self._qp_shape = (len(hocbfs) + len(clfs), q + len(clfs))
 
     # Ports and parameters.
     def get_state_input_port(self):
@@ -286,37 +285,41 @@ class HocbfClfController(LeafSystem):
         x, theta = self._inputs(context)
         t = context.get_time()
         k = context.get_numeric_parameter(self._class_k_index).value()
-        rows = np.array(self._rows(x.tolist(), [t] if self._model.time is not None else [],
-                                   theta.tolist(), k.tolist()))
+        values = np.array(self._rows(x.tolist(), [t] if self._model.time is not None else [],
+                                     theta.tolist(), k.tolist()))
         ix = self._index
+        G, h, psi = values[ix.rows], values[ix.bounds], values[ix.psi]
+        off = ix.switchable[~(values[ix.enabled] > 0.5)]  # rows switched off (eq. 18 idle)
+        if off.size:
+            G[off] = 0.0
+            h[off] = -np.inf
+            psi[np.isin(ix.psi_owner, off)] = np.nan
         diag = np.zeros(self.layout.size)
         diag[self.layout.time] = t
-        diag[self.layout.psi_indices] = rows[ix.psi]
-        if np.isfinite(rows).all():
-            u_nom = (self._nominal_port.Eval(context) if self._nominal_port is not None
-                     else None)
-            result = self._qp.solve_rows(rows[ix.rows].reshape(self._qp_shape), rows[ix.bounds],
-                                         u_nom)
-            status = result.status
-        else:
-            status = QpStatus.NON_FINITE
+        diag[self.layout.psi_indices] = psi
+        u_nom = self._nominal_port.Eval(context) if self._nominal_port is not None else None
+        result = self._qp.solve_rows(G, h, u_nom)
+        status = result.status
         diag[self.layout.status] = status
         if status == QpStatus.SOLVED:
+            margins = result.margins.copy()
+            margins[off] = np.nan
             diag[self.layout.slack_indices] = result.slacks
             diag[self.layout.active_indices] = result.active
-            diag[self.layout.margin_indices] = result.margins
+            diag[self.layout.margin_indices] = margins
             discrete_state.set_value(self._control_state, result.u)
             discrete_state.set_value(self._diagnostics_state, diag)
             return
         if self._policy == "stop":
-            raise self._error(t, x, theta, status, rows[ix.barrier_a].reshape(
-                len(self._hocbfs), self._model.num_controls), rows[ix.barrier_c])
+            on = np.setdiff1d(np.arange(len(self._hocbfs)), off)
+            raise self._error(t, x, theta, status, values[ix.barrier_a].reshape(
+                len(self._hocbfs), self._model.num_controls), values[ix.barrier_c], on)
         diag[self.layout.held] = 1.0
         diag[self.layout.margin_indices] = np.nan
         discrete_state.set_value(self._diagnostics_state, diag)
         # The control keeps its last value (policy "hold").
 
-    def _error(self, t, x, theta, status, A, c):
+    def _error(self, t, x, theta, status, A, c, on):
         conflicts = []
         if status == QpStatus.NON_FINITE:
             if not np.isfinite(x).all():
@@ -324,7 +327,7 @@ class HocbfClfController(LeafSystem):
             elif not np.isfinite(theta).all():
                 conflicts.append(f"a parameter input holds non-finite values {theta.tolist()}")
             else:
-                for i, h in enumerate(self._hocbfs):
+                for i, h in ((i, self._hocbfs[i]) for i in on):
                     if not (np.isfinite(A[i]).all() and np.isfinite(c[i])):
                         conflicts.append(
                             f"the HOCBF {h.name!r} row is not finite: a={A[i].tolist()},"
@@ -332,7 +335,7 @@ class HocbfClfController(LeafSystem):
                 conflicts = conflicts or ["a CLF row or the nominal control is not finite"]
         else:
             margins = self._qp.margins_within_bounds(A, c)
-            for i, h in enumerate(self._hocbfs):
+            for i, h in ((i, self._hocbfs[i]) for i in on):
                 if margins[i] < 0:
                     conflicts.append(
                         f"the HOCBF {h.name!r} row {A[i].tolist()} . u + {float(c[i])!r}"
@@ -356,10 +359,13 @@ class _RowIndex:
     """Where each quantity sits in the output of the compiled rows."""
 
     psi: np.ndarray  # every HOCBF's psi_0..psi_{m-1}, barrier after barrier
+    psi_owner: np.ndarray  # the barrier each psi belongs to
     barrier_c: np.ndarray  # c of each HOCBF row, as derived
     barrier_a: np.ndarray  # a of each HOCBF row (nb x q, flat)
-    rows: np.ndarray  # the unit-norm QP rows G (nb + nc) x (q + nc), flat
+    rows: np.ndarray  # the unit-norm QP rows G, (nb + nc) x (q + nc)
     bounds: np.ndarray  # their right-hand sides h
+    switchable: np.ndarray  # the HOCBFs with an `enabled` expression
+    enabled: np.ndarray  # its value for each of them
 
 
 def _compile_rows(model, hocbfs, clfs, num_class_k):
@@ -373,31 +379,37 @@ def _compile_rows(model, hocbfs, clfs, num_class_k):
     k_vars = [Variable(f"k{i}") for i in range(num_class_k)]
     builder = FunctionBuilder("rows", [*model.argument_groups(), k_vars])
     k_names = builder.compute([as_expression(v) for v in k_vars])
-    names, psi, bc, ba, rows, bounds = [], [], [], [], [], []
+    names = []
+    psi, owner, bc, ba, rows, bounds, switchable, enabled = ([] for _ in range(8))
 
     def put(values):
         names.extend(values)
         return list(range(len(names) - len(values), len(names)))
 
     offset = 0
-    for h in hocbfs:
+    for i, h in enumerate(hocbfs):
         size = h.class_k_defaults.size
         out = h.emit_row(builder, k_names[offset:offset + size])  # psi..., c, a...
         offset += size
         m = h.relative_degree
         c, a = out[m], out[m + 1:]
         psi += put(out[:m])
+        owner += [i] * m
         bc += put([c])
         ba += put(a)
         norm = builder.line(f"({' + '.join(f'{x} * {x}' for x in a)}) ** 0.5 or 1.0")
-        rows += put([builder.line(f"{x} / {norm}") for x in a] + ["0.0"] * nc)
+        rows.append(put([builder.line(f"{x} / {norm}") for x in a] + ["0.0"] * nc))
         bounds += put([builder.line(f"-{c} / {norm}")])
+        if h.enabled is not None:
+            switchable.append(i)
+            enabled += put(builder.compute([h.enabled]))
     for j, clf in enumerate(clfs):
         _, c, *a = clf.emit_row(builder)  # V, c, a...
         norm = builder.line(f"({' + '.join(f'{x} * {x}' for x in a)} + 1.0) ** 0.5")
         slack = ["0.0"] * nc
         slack[j] = builder.line(f"1.0 / {norm}")
-        rows += put([builder.line(f"-{x} / {norm}") for x in a] + slack)
+        rows.append(put([builder.line(f"-{x} / {norm}") for x in a] + slack))
         bounds += put([builder.line(f"{c} / {norm}")])
-    index = _RowIndex(*(np.array(v, dtype=int) for v in (psi, bc, ba, rows, bounds)))
+    index = _RowIndex(*(np.array(v, dtype=int) for v in (
+        psi, owner, bc, ba, rows, bounds, switchable, enabled)))
     return builder.build(names), index
