@@ -155,7 +155,7 @@ def activation_objective(result, hocbf, parameters, class_k_parameters):
     k = hits[0]
     b = result.psi_all[hocbf.name][0]
     t_a, b_a = float(result.t[k]), float(b[k])
-    if k == 0:
+    if k == 0 or not np.isfinite(b[k - 1]):  # active as soon as the row exists
         return b_a, t_a, b_a
     before = result.margin_all[hocbf.name][k - 1]
     row = hocbf.evaluate(result.x[k], result.t[k], parameters, class_k_parameters)

@@ -1,9 +1,10 @@
 """Run a ClosedLoop with Drake's Simulator and collect its samples per QP step."""
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.systems.analysis import Simulator
+from pydrake.systems.analysis import Simulator, SimulatorStatus
+from pydrake.systems.primitives import VectorLogSink
 
 from hocbf_drake.qp import QpStatus
 from hocbf_drake.systems.controller import InfeasibleQpError
@@ -35,7 +36,10 @@ class SimulationResult:
         feasible: False if any QP failed.
         infeasible_time: the time of the first failed QP, or None.
         message: the controller's message for that QP, or "".
+        termination: the message of a system that ended the run early (a
+            waypoint sequencer at the last destination, say), or "".
         t_final, x_final: the end of the run and the state there.
+        context: the root context at the end (other systems' state and logs).
     """
 
     t: np.ndarray
@@ -53,8 +57,10 @@ class SimulationResult:
     feasible: bool
     infeasible_time: float | None
     message: str
+    termination: str
     t_final: float
     x_final: np.ndarray
+    context: object = field(default=None, repr=False, compare=False)
 
 
 def simulate(loop, *, x0, duration, barrier=None, context=None):
@@ -90,18 +96,21 @@ def simulate(loop, *, x0, duration, barrier=None, context=None):
     fresh.get_mutable_parameters().SetFrom(context.get_parameters())
     context.SetTimeStateAndParametersFrom(fresh)
     loop.set_initial_state(context, x0)
-    for logger in (loop.state_logger, loop.control_logger, loop.diagnostics_logger):
+    for logger in (loop.state_logger, loop.control_logger, loop.diagnostics_logger,
+                   *(s for s in loop.extras.values() if isinstance(s, VectorLogSink))):
         logger.FindMutableLog(context).Clear()
-    error = None
+    error, termination = None, ""
     try:
         simulator.Initialize()
-        simulator.AdvanceTo(duration)
+        status = simulator.AdvanceTo(duration)
+        if status.reason() == SimulatorStatus.ReturnReason.kReachedTerminationCondition:
+            termination = status.message()
     except InfeasibleQpError as e:
         error = e
-    return _collect(loop, context, barrier, error)
+    return _collect(loop, context, barrier, error, termination)
 
 
-def _collect(loop, context, barrier, error):
+def _collect(loop, context, barrier, error, termination):
     layout = loop.controller.layout
     states = loop.state_logger.FindLog(context)
     controls = loop.control_logger.FindLog(context).data()
@@ -142,6 +151,8 @@ def _collect(loop, context, barrier, error):
         feasible=error is None and failed.size == 0,
         infeasible_time=infeasible_time,
         message=str(error) if error else "",
+        termination=termination,
         t_final=t_final,
         x_final=x_final,
+        context=context,
     )

@@ -1,4 +1,4 @@
-"""LeafSystems: the HOCBF-CLF controller and the plant built from a model."""
+"""LeafSystems: the HOCBF-CLF controller, the plant, sensing, waypoints, Meshcat view."""
 
 from hocbf_drake.systems.controller import (
     Diagnostics,
@@ -7,6 +7,9 @@ from hocbf_drake.systems.controller import (
     InfeasibleQpError,
 )
 from hocbf_drake.systems.plant import ControlAffinePlant
+from hocbf_drake.systems.sensor import ObstacleSensor
+from hocbf_drake.systems.visualizer import NavigationVisualizer
+from hocbf_drake.systems.waypoints import WaypointSequencer
 
 __all__ = [
     "ControlAffinePlant",
@@ -14,4 +17,7 @@ __all__ = [
     "DiagnosticsLayout",
     "HocbfClfController",
     "InfeasibleQpError",
+    "NavigationVisualizer",
+    "ObstacleSensor",
+    "WaypointSequencer",
 ]

@@ -1,0 +1,84 @@
+"""Navigation in an unknown environment: sensor, waypoints, HOCBF-CLF controller, plant.
+
+```
+ WaypointSequencer --destination--> HocbfClfController --control--> plant --state--+
+ ObstacleSensor ----obstacles-----> (one HOCBF slot per sensor slot)               |
+        ^                  ^                                                        |
+        +------ state -----+--------------------------------------------------------+
+```
+
+Each sensor slot `[xo, yo, r, valid]` feeds one obstacle HOCBF built from
+one barrier template; a slot whose valid flag is 0 switches its row off.
+"""
+
+import numpy as np
+from pydrake.systems.primitives import LogVectorOutput
+
+from hocbf_drake.class_k import ClassK
+from hocbf_drake.diagrams.closed_loop import make_closed_loop_diagram
+from hocbf_drake.diagrams.robot import (
+    heading_clf,
+    obstacle_hocbf,
+    speed_clf,
+    speed_hocbfs,
+    unicycle_model,
+)
+from hocbf_drake.systems.controller import HocbfClfController
+from hocbf_drake.systems.sensor import ObstacleSensor
+from hocbf_drake.systems.waypoints import WaypointSequencer
+
+__all__ = ["make_navigation_diagram"]
+
+
+def make_navigation_diagram(config, *, infeasibility_policy="stop"):
+    """The navigation closed loop for an ExploreConfig (any object with its fields).
+
+    Returns:
+        A ClosedLoop whose `extras` hold "sensor", "sequencer" and
+        "obstacles_logger" (the sensor's slots at every QP sample).
+    """
+    world = np.asarray(config.world, dtype=float).reshape(-1, 4)
+    num_slots = config.num_slots or len(world)
+    u2_min = -config.u2_max if config.u2_lower_bound else -np.inf
+    model = unicycle_model(num_obstacles=num_slots, u_min=(-config.u1_max, u2_min),
+                           u_max=(config.u1_max, config.u2_max))
+    p1, p2, q1, q2 = config.class_k_parameters
+    obstacles = [obstacle_hocbf(model, i, form=config.barrier_form,
+                                class_k=[ClassK.power(p1, q1), ClassK.power(p2, q2)])
+                 for i in range(num_slots)]
+    heading_rate, speed_rate = config.clf_rates
+    heading_weight, speed_weight = config.slack_weights
+    controller = HocbfClfController(
+        model=model,
+        hocbfs=[*obstacles, *speed_hocbfs(model, v_min=config.v_min, v_max=config.v_max)],
+        clfs=[heading_clf(model, rate=heading_rate, slack_weight=heading_weight,
+                          form=config.heading_form),
+              speed_clf(model, vd=config.vd, rate=speed_rate, slack_weight=speed_weight,
+                        target=config.speed_target)],
+        dt=config.dt, infeasibility_policy=infeasibility_policy)
+
+    def extra(builder, plant, controller):
+        sensor = builder.AddNamedSystem("sensor", ObstacleSensor(
+            obstacles=world, num_slots=num_slots, model=config.sensor,
+            sensing_range=config.sensing_range, field_of_view=config.field_of_view,
+            noise_std=config.noise_std, seed=config.seed, remember=config.remember,
+            period=config.dt))
+        arrival = config.waypoints == "arrival"
+        sequencer = builder.AddNamedSystem("sequencer", WaypointSequencer(
+            destinations=config.route,
+            arrival_radius=config.arrival_radius if arrival else None,
+            timetable=None if arrival else config.timetable,
+            period=config.dt, stop_at_end=arrival, stall_time=config.stall_time))
+        state = plant.get_state_output_port()
+        builder.Connect(state, sensor.get_state_input_port())
+        builder.Connect(state, sequencer.get_state_input_port())
+        builder.Connect(sensor.get_obstacles_output_port(),
+                        controller.get_parameter_input_port("obstacles"))
+        builder.Connect(sequencer.get_destination_output_port(),
+                        controller.get_parameter_input_port("destination"))
+        logger = LogVectorOutput(sensor.get_obstacles_output_port(), builder,
+                                 publish_period=config.dt)
+        logger.set_name("obstacles_logger")
+        return {"sensor": sensor, "sequencer": sequencer, "obstacles_logger": logger}
+
+    return make_closed_loop_diagram(controller=controller, extra=extra, name="navigation")
