@@ -406,3 +406,350 @@ def plot_robot_paths(runs, *, title, obstacles, destinations, start=None,
     if path is not None:
         save_figure(fig, path)
     return fig
+
+
+# --- safety filters (nominal vs filtered control) ------------------------------
+
+__all__ += ["plot_safety_filter"]
+
+
+def _field(obj, name):
+    """obj[name] for a dict, obj.name otherwise."""
+    return obj[name] if isinstance(obj, dict) else getattr(obj, name)
+
+
+def _shade_changed(ax, t, changed, label=None):
+    """Light shading over the sample intervals where the filter changed u_nom."""
+    changed = np.asarray(changed, bool)
+    if t.size == 0 or not changed.any():
+        return
+    ax.fill_between(t, 0.0, 1.0, where=changed, step="post", color="tab:orange", alpha=0.13,
+                    lw=0, transform=ax.get_xaxis_transform(), label=label)
+
+
+def plot_safety_filter(run, *, unfiltered=None, barrier_labels=None, control_labels=None,
+                       signals=(), title=None, time_unit="s", path=None):
+    """Barrier values and controls over time, nominal vs filtered, of a safety filter.
+
+    Panels, top to bottom: every barrier b_i(x(t)) (at every integrator step;
+    dashed: the run without the filter, if given); each control, the nominal
+    u_nom (dashed) against the filtered u (solid) with the control bound
+    dotted; then one panel per requested state signal. Orange shading marks
+    the sample intervals where the filter changed the nominal control.
+
+    Args:
+        run: a SafetyFilterRun (or an object with t, u, u_nominal, changed,
+            t_fine, x_fine, b_fine, u_min, u_max).
+        unfiltered: the nominal controller's own run, a dict or object with
+            `t`, `x` and `b` ({barrier name: values}), or None.
+        barrier_labels: {barrier name: legend text} (default the names).
+        control_labels: one y label per control (default "u_j").
+        signals: (y label, state index, (low, high) limits or None) triples.
+        title: the figure title.
+        time_unit: the unit of t.
+        path: where to save, or None.
+
+    Returns:
+        The Figure.
+    """
+    names = list(run.b_fine)
+    barrier_labels = dict(barrier_labels or {})
+    q = np.asarray(run.u).shape[1]
+    control_labels = list(control_labels) if control_labels is not None else [
+        f"$u_{j}$" for j in range(q)]
+    if len(control_labels) != q:
+        raise ValueError(f"{len(control_labels)} control labels for {q} controls")
+    signals = list(signals)
+    rows = 1 + q + len(signals)
+    fig, axes = new_figure(nrows=rows, figsize=(8.0, 2.3 * rows + 0.6), sharex=True)
+    axes = np.atleast_1d(axes)
+    t = np.asarray(run.t, float)
+    changed = np.asarray(run.changed, bool)
+
+    ax = axes[0]
+    for i, name in enumerate(names):
+        color = _COLORS[(i + 1) % len(_COLORS)]
+        b = np.asarray(run.b_fine[name], float)
+        label = barrier_labels.get(name, name)
+        ax.plot(run.t_fine, b, "-", color=color, lw=1.8,
+                label=f"{label}, filtered (min {np.min(b):.3g})")
+        if unfiltered is not None:
+            bu = np.asarray(_field(unfiltered, "b")[name], float)
+            ax.plot(_field(unfiltered, "t"), bu, "--", color=color, lw=1.1,
+                    label=f"{label}, nominal alone (min {np.min(bu):.3g})")
+    ax.axhline(0.0, color="0.3", lw=0.9, ls=":")
+    _shade_changed(ax, t, changed, label="filter changed $u_{nom}$")
+    ax.set_ylabel("barrier b(x(t))")
+    ax.legend(fontsize=7, ncols=2 if len(names) > 1 else 1, loc="best")
+
+    u, u_nom = np.asarray(run.u, float), np.asarray(run.u_nominal, float)
+    for j in range(q):
+        ax = axes[1 + j]
+        ax.step(t, u_nom[:, j], where="post", color="tab:orange", ls="--", lw=1.2,
+                label="nominal $u_{nom}$")
+        ax.step(t, u[:, j], where="post", color="black", lw=1.4, label="filtered u")
+        for value in (run.u_min[j], run.u_max[j]):
+            if np.isfinite(value):
+                ax.axhline(value, color="0.45", ls=":", lw=1.3)
+        finite = [v for v in (run.u_min[j], run.u_max[j]) if np.isfinite(v)]
+        if finite:  # keep the bound in view, and a nominal far beyond it not too dominant
+            span = max(np.abs(finite)) * 1.6
+            low = max(np.nanmin(u_nom[:, j]), -span) if np.isfinite(run.u_min[j]) else None
+            high = min(np.nanmax(u_nom[:, j]), span) if np.isfinite(run.u_max[j]) else None
+            low = min(low if low is not None else np.nanmin(u[:, j]), np.nanmin(u[:, j]))
+            high = max(high if high is not None else np.nanmax(u[:, j]), np.nanmax(u[:, j]))
+            pad = 0.06 * (high - low or 1.0)
+            ax.set_ylim(low - pad, high + pad)
+        _shade_changed(ax, t, changed)
+        ax.set_ylabel(control_labels[j])
+        ax.legend(fontsize=7, loc="best", title=f"changed at {changed.sum()} of {t.size} QPs",
+                  title_fontsize=7)
+
+    for k, (label, index, limits) in enumerate(signals):
+        ax = axes[1 + q + k]
+        ax.plot(run.t_fine, np.asarray(run.x_fine)[:, index], "-", color="black", lw=1.4,
+                label="filtered")
+        if unfiltered is not None:
+            ax.plot(_field(unfiltered, "t"), np.asarray(_field(unfiltered, "x"))[:, index],
+                    "--", color="tab:blue", lw=1.1, label="nominal alone")
+        if limits is not None:
+            for value in limits:
+                ax.axhline(value, color="tab:red", ls=":", lw=1.3)
+        _shade_changed(ax, t, changed)
+        ax.set_ylabel(label)
+        ax.legend(fontsize=7, loc="best")
+
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    axes[-1].set_xlabel(f"t ({time_unit})")
+    if title:
+        fig.suptitle(title, fontsize=9.5)
+    if path is not None:
+        save_figure(fig, path)
+    return fig
+
+
+# --- navigation in an unknown environment (the paper's Fig. 4) -----------------
+
+__all__ += ["SensorView", "plot_exploration"]
+
+_SENSED_COLOR = "darkorange"  # a sensor view (or fan point) with an obstacle in view
+_END_MARKERS = {  # outcome: (marker, face colour, size, legend text)
+    "completed": ("o", "tab:green", 9, "end of run (all reached)"),
+    "deadlock": ("s", "black", 9, "DEADLOCK: the robot stalls here"),
+    "infeasible": ("X", "red", 12, "QP INFEASIBLE: the run stops here"),
+    "timeout": ("D", "tab:orange", 8, "time ran out here"),
+}
+
+
+@dataclass
+class SensorView:
+    """What the robot's sensor covered at one sample, for plot_exploration.
+
+    Attributes:
+        t: the sample time (s).
+        position: (x, y) of the robot (m).
+        heading: theta (rad).
+        sensing_range, field_of_view: a sector of this radius (m) and full
+            angle (rad) about the heading, or None.
+        points: (K, 2) sensed points (a fan), or None.
+        point_hits: (K,) True where a point senses an obstacle, or None.
+        detecting: True if some obstacle is in view at this sample.
+    """
+
+    t: float
+    position: tuple
+    heading: float
+    sensing_range: float | None = None
+    field_of_view: float | None = None
+    points: np.ndarray | None = None
+    point_hits: np.ndarray | None = None
+    detecting: bool = False
+
+
+def plot_exploration(xy, t, *, world, destinations, title=None, arrival_times=None,
+                     detection_times=None, views=(), outcome=None, start=None,
+                     time_labels=50.0, xlim=None, ylim=None, legend=True, colorbar=True,
+                     ax=None, figsize=None, path=None):
+    """A robot's path through a world of circular obstacles it senses on the way (Fig. 4).
+
+    Obstacles: the actual disk filled grey with a dashed edge, the barrier
+    circle (b = 0 of its HOCBF) solid, and a label "O<i>" (with the time it
+    was first sensed, if given). The path is coloured by time (colour bar),
+    with its position labelled every `time_labels` seconds. Sensor views:
+    sectors drawn as light wedges, fans as points joined by a thin arc;
+    red marks a view (or point) that senses an obstacle. Destinations are
+    stars numbered in route order with their arrival times; the end of the
+    run is marked by its outcome ("completed", "deadlock", "infeasible",
+    "timeout"). Axes in metres, equal aspect.
+
+    Args:
+        xy: (N, >= 2) positions (m) at the times `t`; further columns ignored.
+        t: (N,) times (s).
+        world: (xo, yo, actual radius, barrier radius) rows.
+        destinations: (xd, yd) rows, in route order.
+        title: the figure (or, with `ax`, the axes) title.
+        arrival_times: per destination, the arrival time or NaN.
+        detection_times: per obstacle, the first time it was sensed or NaN.
+        views: SensorView objects.
+        outcome: how the run ended (marks the last point), or None.
+        start: (x, y) of the start (default the first point).
+        time_labels: label the path every this many seconds (None: no labels).
+        xlim, ylim: axis limits (default: fit everything).
+        legend, colorbar: draw them.
+        ax: draw into these axes (the Figure is not saved then unless `path`).
+        figsize: the figure size when `ax` is None.
+        path: where to save, or None.
+
+    Returns:
+        The Figure.
+    """
+    from matplotlib import colormaps
+    from matplotlib.collections import LineCollection
+    from matplotlib.colors import Normalize
+    from matplotlib.patches import Circle, Wedge
+
+    xy = np.asarray(xy, float).reshape(len(np.asarray(t)), -1)[:, :2]
+    t = np.asarray(t, float)
+    world = np.asarray(world, float).reshape(-1, 4)
+    destinations = np.asarray(destinations, float).reshape(-1, 2)
+    if outcome is not None and outcome not in _END_MARKERS:
+        raise ValueError(f"outcome={outcome!r} must be one of {tuple(_END_MARKERS)} or None")
+    views = list(views)
+    pts = [xy, destinations, world[:, :2] + world[:, 3:4], world[:, :2] - world[:, 3:4]]
+    for view in views:
+        if view.sensing_range is not None:  # the apex and points along the arc
+            arc = view.heading + np.linspace(-0.5, 0.5, 9) * view.field_of_view
+            pts.append(np.asarray(view.position, float)[None]
+                       + view.sensing_range * np.column_stack([np.cos(arc), np.sin(arc)]))
+        if view.points is not None:
+            pts.append(np.asarray(view.points, float).reshape(-1, 2))
+    pts = np.vstack([p for p in pts if np.size(p)])
+    low, high = pts.min(axis=0) - 2.0, pts.max(axis=0) + 2.0
+    xlim = tuple(xlim) if xlim is not None else (low[0], high[0])
+    ylim = tuple(ylim) if ylim is not None else (low[1], high[1])
+    own = ax is None
+    if own:
+        if figsize is None:  # the map about 7.5 in tall, the legend beside it
+            aspect = (xlim[1] - xlim[0]) / (ylim[1] - ylim[0])
+            width = float(np.clip(7.5 * aspect, 4.5, 11.0)) + (3.8 if legend else 0.6)
+            figsize = (width, 7.5 + (1.0 if colorbar else 0.2) + (1.0 if title else 0.0))
+        fig, ax = new_figure(figsize=figsize)
+    else:
+        fig = ax.figure
+    t_max = float(t[-1]) if t.size and t[-1] > 0 else 1.0
+    norm = Normalize(0.0, t_max)
+    cmap = colormaps["viridis"]
+
+    # Obstacles.
+    for i, (xo, yo, actual, barrier) in enumerate(world):
+        ax.add_patch(Circle((xo, yo), actual, facecolor="0.6", alpha=0.35, lw=0, zorder=1))
+        ax.add_patch(Circle((xo, yo), actual, fill=False, ls="--", ec="0.25", lw=1.0,
+                            zorder=1, label="actual obstacle" if i == 0 else None))
+        ax.add_patch(Circle((xo, yo), barrier, fill=False, ls="-", ec="tab:red", lw=1.3,
+                            zorder=1, label="barrier radius (b = 0)" if i == 0 else None))
+        text = f"O{i + 1}"
+        if detection_times is not None:
+            seen = float(np.asarray(detection_times, float)[i])
+            text += f"\nseen {seen:.1f} s" if np.isfinite(seen) else "\nnever seen"
+        ax.text(xo, yo, text, ha="center", va="center", fontsize=7.5, zorder=2)
+
+    # Sensor views.
+    sector_done = fan_done = hit_done = False
+    for view in views:
+        colour = cmap(norm(view.t))
+        px, py = view.position
+        if view.sensing_range is not None:
+            half = np.degrees(view.field_of_view) / 2.0
+            heading = np.degrees(view.heading)
+            ax.add_patch(Wedge((px, py), view.sensing_range, heading - half, heading + half,
+                               facecolor=colour, alpha=0.13, lw=0, zorder=0.5))
+            edge = _SENSED_COLOR if view.detecting else colour
+            label = None
+            if not sector_done and not view.detecting:
+                label, sector_done = "sensing sector (at the marked times)", True
+            elif not hit_done and view.detecting:
+                label, hit_done = "sensing sector with an obstacle in view", True
+            ax.add_patch(Wedge((px, py), view.sensing_range, heading - half, heading + half,
+                               fill=False, ec=edge, lw=0.9 if view.detecting else 0.6,
+                               alpha=0.9, zorder=0.6, label=label))
+        if view.points is not None:
+            points = np.asarray(view.points, float).reshape(-1, 2)
+            hits = (np.zeros(len(points), bool) if view.point_hits is None
+                    else np.asarray(view.point_hits, bool))
+            ax.plot(points[:, 0], points[:, 1], "-", color=colour, lw=0.5, alpha=0.6, zorder=0.6)
+            ax.plot(points[~hits, 0], points[~hits, 1], "o", color=colour, ms=2.2, zorder=0.7,
+                    label=None if fan_done else "sensor fan points (at the marked times)")
+            fan_done = True
+            if hits.any():
+                ax.plot(points[hits, 0], points[hits, 1], "o", color=_SENSED_COLOR, ms=2.6,
+                        zorder=0.8, label=None if hit_done else "fan point sensing an obstacle")
+                hit_done = True
+
+    # The path, coloured by time.
+    if len(xy) > 1:
+        segments = np.stack([xy[:-1], xy[1:]], axis=1)
+        lines = LineCollection(segments, cmap=cmap, norm=norm, lw=2.2, zorder=3)
+        lines.set_array(0.5 * (t[:-1] + t[1:]))
+        ax.add_collection(lines)
+        ax.plot([], [], "-", color=cmap(0.6), lw=2.2, label="robot path (colour: time)")
+        if colorbar:
+            bar = fig.colorbar(lines, ax=ax, location="bottom", shrink=0.55, aspect=40,
+                               pad=0.01)
+            bar.set_label("t (s)")
+    if time_labels and len(t):
+        for mark in np.arange(time_labels, t[-1] + 1e-9, time_labels):
+            k = int(np.argmin(np.abs(t - mark)))
+            ax.plot(*xy[k], "o", color="black", ms=3, zorder=4)
+            ax.annotate(f"{mark:g} s", xy[k], xytext=(4, -9), textcoords="offset points",
+                        fontsize=6.5, zorder=4,
+                        bbox={"boxstyle": "round,pad=0.1", "fc": "white", "ec": "none",
+                              "alpha": 0.6})
+    first = np.asarray(start, float) if start is not None else (xy[0] if len(xy) else None)
+    if first is not None:
+        ax.plot(*first, "^", color="black", ms=9, zorder=5, label="start")
+
+    # Destinations, numbered in route order, with arrival times.
+    for j, (xd, yd) in enumerate(destinations):
+        ax.plot(xd, yd, "*", color="gold", mec="black", mew=0.7, ms=15, zorder=6,
+                label="destination (number: route order)" if j == 0 else None)
+        text = f"{j + 1}"
+        if arrival_times is not None:
+            arrived = float(np.asarray(arrival_times, float)[j])
+            text += f": {arrived:.1f} s" if np.isfinite(arrived) else ": not reached"
+        ax.annotate(text, (xd, yd), xytext=(7, 5), textcoords="offset points", fontsize=8,
+                    fontweight="bold", zorder=6,
+                    bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none",
+                          "alpha": 0.75})
+
+    # Where and why the run ended.
+    if outcome is not None and len(xy):
+        marker, face, size, text = _END_MARKERS[outcome]
+        ax.plot(*xy[-1], marker, color=face, mec="black", mew=0.8, ms=size, zorder=7,
+                label=f"{text} (t = {t[-1]:.1f} s)")
+        if outcome != "completed":
+            ax.annotate(f"{outcome} at t = {t[-1]:.1f} s", xy[-1], xytext=(-10, 10),
+                        textcoords="offset points", ha="right", fontsize=8, color=face,
+                        fontweight="bold", zorder=7,
+                        bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": face,
+                              "alpha": 0.85})
+
+    # Limits, axes, legend.
+    ax.set_xlim(*xlim)
+    ax.set_ylim(*ylim)
+    ax.set_aspect("equal", adjustable="box")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.grid(True, alpha=0.3)
+    if legend and own:  # beside the map, laid out by the figure
+        fig.legend(*ax.get_legend_handles_labels(), fontsize=7.5, loc="outside right center")
+    elif legend:
+        ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
+    if title:
+        if own:
+            fig.suptitle(title, fontsize=10)
+        else:
+            ax.set_title(title, fontsize=8)
+    if path is not None:
+        save_figure(fig, path)
+    return fig

@@ -63,7 +63,7 @@ class SimulationResult:
     context: object = field(default=None, repr=False, compare=False)
 
 
-def simulate(loop, *, x0, duration, barrier=None, context=None):
+def simulate(loop, *, x0, duration, barrier=None, context=None, realtime_rate=None):
     """Simulates a ClosedLoop from x0 for `duration` seconds.
 
     Args:
@@ -77,6 +77,8 @@ def simulate(loop, *, x0, duration, barrier=None, context=None):
             call makes a new Simulator over it (about 0.2 ms): a reused
             Simulator carries its integrator's step-size history into the
             next run, so the same run would differ in the last bits.
+        realtime_rate: the Simulator's target realtime rate (for a live
+            view); None runs as fast as possible.
 
     Returns:
         A SimulationResult. A failed QP under policy "stop" ends the run:
@@ -92,6 +94,8 @@ def simulate(loop, *, x0, duration, barrier=None, context=None):
     if context is None:
         context = loop.diagram.CreateDefaultContext()
     simulator = Simulator(loop.diagram, context)
+    if realtime_rate:
+        simulator.set_target_realtime_rate(float(realtime_rate))
     fresh = loop.diagram.CreateDefaultContext()  # time 0, default state
     fresh.get_mutable_parameters().SetFrom(context.get_parameters())
     context.SetTimeStateAndParametersFrom(fresh)

@@ -25,17 +25,27 @@ from hocbf_drake.diagrams.robot import (
 )
 from hocbf_drake.systems.controller import HocbfClfController
 from hocbf_drake.systems.sensor import ObstacleSensor
+from hocbf_drake.systems.visualizer import NavigationVisualizer
 from hocbf_drake.systems.waypoints import WaypointSequencer
 
 __all__ = ["make_navigation_diagram"]
 
 
-def make_navigation_diagram(config, *, infeasibility_policy="stop"):
+def make_navigation_diagram(config, *, infeasibility_policy="stop", meshcat=None,
+                            meshcat_prefix="navigation"):
     """The navigation closed loop for an ExploreConfig (any object with its fields).
 
+    Args:
+        config: an ExploreConfig.
+        infeasibility_policy: the controller's ("stop" or "hold").
+        meshcat: a pydrake.geometry.Meshcat to draw the run in live (a
+            NavigationVisualizer is added), or None.
+        meshcat_prefix: the Meshcat path of that scene.
+
     Returns:
-        A ClosedLoop whose `extras` hold "sensor", "sequencer" and
-        "obstacles_logger" (the sensor's slots at every QP sample).
+        A ClosedLoop whose `extras` hold "sensor", "sequencer",
+        "obstacles_logger" (the sensor's slots at every QP sample) and, with
+        meshcat, "visualizer".
     """
     world = np.asarray(config.world, dtype=float).reshape(-1, 4)
     num_slots = config.num_slots or len(world)
@@ -79,6 +89,11 @@ def make_navigation_diagram(config, *, infeasibility_policy="stop"):
         logger = LogVectorOutput(sensor.get_obstacles_output_port(), builder,
                                  publish_period=config.dt)
         logger.set_name("obstacles_logger")
-        return {"sensor": sensor, "sequencer": sequencer, "obstacles_logger": logger}
+        extras = {"sensor": sensor, "sequencer": sequencer, "obstacles_logger": logger}
+        if meshcat is not None:
+            extras["visualizer"] = NavigationVisualizer.AddToBuilder(
+                builder=builder, meshcat=meshcat, sensor=sensor, sequencer=sequencer,
+                state_port=state, prefix=meshcat_prefix)
+        return extras
 
     return make_closed_loop_diagram(controller=controller, extra=extra, name="navigation")

@@ -170,19 +170,23 @@ class ExploreResult:
     config: ExploreConfig = field(repr=False, default=None)
 
 
-def run(config=None, *, loop=None):
+def run(config=None, *, loop=None, realtime_rate=None):
     """Simulates the robot through the world of `config` with Drake's Simulator.
 
     Args:
         config: an ExploreConfig (default: Fig. 4 with this library's defaults).
-        loop: a ClosedLoop from make_navigation_diagram(config) to reuse.
+        loop: a ClosedLoop from make_navigation_diagram(config) to reuse (one
+            with a Meshcat view, say).
+        realtime_rate: the Simulator's target realtime rate, or None (as fast
+            as possible).
 
     Returns:
         An ExploreResult.
     """
     config = config or ExploreConfig()
     loop = loop or make_navigation_diagram(config)
-    result = simulate(loop, x0=config.x0, duration=config.duration, barrier="obstacle_0")
+    result = simulate(loop, x0=config.x0, duration=config.duration, barrier="obstacle_0",
+                      realtime_rate=realtime_rate)
     return _classify(config, loop, result)
 
 
