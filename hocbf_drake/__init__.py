@@ -9,6 +9,7 @@ from hocbf_drake.class_k import ClassK
 from hocbf_drake.clf import CLF
 from hocbf_drake.feasibility import corollary1_check, penalty_method, theorem5_check
 from hocbf_drake.model import ControlAffineModel
+from hocbf_drake.multibody import MultibodyModel, model_from_system
 from hocbf_drake.qp import HocbfClfQp, QpResult, QpStatus
 from hocbf_drake.simulation import SimulationResult, simulate
 from hocbf_drake.systems.controller import InfeasibleQpError
@@ -21,10 +22,12 @@ __all__ = [
     "HocbfClfQp",
     "HocbfRow",
     "InfeasibleQpError",
+    "MultibodyModel",
     "QpResult",
     "QpStatus",
     "SimulationResult",
     "corollary1_check",
+    "model_from_system",
     "penalty_method",
     "simulate",
     "theorem5_check",

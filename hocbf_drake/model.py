@@ -3,9 +3,9 @@
 import numpy as np
 from pydrake.symbolic import Jacobian, Variable, Variables
 
-from hocbf_drake.compile import as_expression
+from hocbf_drake.compile import as_expression, compile_expressions
 
-__all__ = ["ControlAffineModel"]
+__all__ = ["ControlAffineModel", "split_affine", "uses_any"]
 
 
 def _as_variables(values, what):
@@ -29,6 +29,52 @@ def _dot(a, b):
 
 def _as_expressions(values):
     return np.vectorize(as_expression, otypes=[object])(np.asarray(values, dtype=object))
+
+
+def split_affine(expressions, variables, arguments, what, in_what, samples=32, seed=0):
+    """(J, e0) with `expressions = J variables + e0`, checking the affinity.
+
+    J is the Jacobian with the variables set to zero. Drake's derivative of a
+    nested quotient keeps terms like `u * (0 / pow(d, 2))`, so a Jacobian that
+    still mentions a variable is checked numerically (J before and after the
+    substitution agree at random points) before it is called non-affine.
+
+    Raises:
+        ValueError: an entry of J depends on the variables.
+    """
+    expressions = np.array([as_expression(e) for e in expressions], dtype=object)
+    variables = list(variables)
+    J = Jacobian(expressions, variables)
+    zero = {v: 0.0 for v in variables}
+    e0 = np.array([e.Substitute(zero) for e in expressions], dtype=object)
+    suspects = [(i, j) for (i, j), e in np.ndenumerate(J) if uses_any([e], variables)]
+    J0 = J.copy()
+    for i, j in suspects:
+        J0[i, j] = J[i, j].Substitute(zero)
+    if suspects:
+        full = compile_expressions([J[i, j] for i, j in suspects], [arguments, variables])
+        fixed = compile_expressions([J0[i, j] for i, j in suspects], [arguments])
+        rng = np.random.default_rng(seed)
+        for _ in range(samples):
+            a = rng.uniform(-3.0, 3.0, len(arguments)).tolist()
+            z = rng.uniform(-3.0, 3.0, len(variables)).tolist()
+            with np.errstate(all="ignore"):
+                left, right = np.array(full(a, z)), np.array(fixed(a))
+            bad = np.flatnonzero(np.isfinite(left) & np.isfinite(right)
+                                 & ~(np.abs(left - right) <= 1e-9 * (1.0 + np.abs(right))))
+            if bad.size:
+                i, j = suspects[bad[0]]
+                raise ValueError(
+                    f"{what} is not affine in {in_what}: the coefficient of {variables[j]} "
+                    f"in entry {i} is {J[i, j]}, which depends on "
+                    f"{[str(v) for v in variables]}")
+    return J0, e0
+
+
+def uses_any(expressions, variables):
+    """True if any of the expressions uses any of the variables."""
+    wanted = Variables(list(variables))
+    return any(wanted.include(v) for e in expressions for v in as_expression(e).GetVariables())
 
 
 class ControlAffineModel:
@@ -123,18 +169,12 @@ class ControlAffineModel:
             ValueError: an entry of dynamics is not affine in the control.
         """
         control = _as_variables(control, "control")
-        dynamics = _as_expressions(dynamics).reshape(-1)
-        g = Jacobian(dynamics, control)
-        for (i, j), entry in np.ndenumerate(g):
-            used = entry.GetVariables()
-            for u in control:
-                if used.include(u):
-                    raise ValueError(
-                        f"the model is not control affine: d(xdot[{i}])/d({control[j]}) "
-                        f"= {entry} depends on the control {u}"
-                    )
-        zero = {u: 0.0 for u in control}
-        f = [e.Substitute(zero) for e in dynamics]
+        state = _as_variables(state, "state")
+        others = [kwargs["time"]] if kwargs.get("time") is not None else []
+        for group in (kwargs.get("parameters") or {}).values():
+            others += list(np.asarray(group, dtype=object).reshape(-1))
+        g, f = split_affine(_as_expressions(dynamics).reshape(-1), control, [*state, *others],
+                            "the model", "the control")
         return cls(state=state, f=f, g=g, **kwargs)
 
     @property

@@ -461,7 +461,7 @@ def plot_safety_filter(run, *, unfiltered=None, barrier_labels=None, control_lab
         raise ValueError(f"{len(control_labels)} control labels for {q} controls")
     signals = list(signals)
     rows = 1 + q + len(signals)
-    fig, axes = new_figure(nrows=rows, figsize=(8.0, 2.3 * rows + 0.6), sharex=True)
+    fig, axes = new_figure(nrows=rows, figsize=(10.5, 2.3 * rows + 0.7), sharex=True)
     axes = np.atleast_1d(axes)
     t = np.asarray(run.t, float)
     changed = np.asarray(run.changed, bool)
@@ -480,7 +480,7 @@ def plot_safety_filter(run, *, unfiltered=None, barrier_labels=None, control_lab
     ax.axhline(0.0, color="0.3", lw=0.9, ls=":")
     _shade_changed(ax, t, changed, label="filter changed $u_{nom}$")
     ax.set_ylabel("barrier b(x(t))")
-    ax.legend(fontsize=7, ncols=2 if len(names) > 1 else 1, loc="best")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
 
     u, u_nom = np.asarray(run.u, float), np.asarray(run.u_nominal, float)
     for j in range(q):
@@ -502,8 +502,8 @@ def plot_safety_filter(run, *, unfiltered=None, barrier_labels=None, control_lab
             ax.set_ylim(low - pad, high + pad)
         _shade_changed(ax, t, changed)
         ax.set_ylabel(control_labels[j])
-        ax.legend(fontsize=7, loc="best", title=f"changed at {changed.sum()} of {t.size} QPs",
-                  title_fontsize=7)
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0),
+                  title=f"changed at {changed.sum()}\nof {t.size} QPs", title_fontsize=7)
 
     for k, (label, index, limits) in enumerate(signals):
         ax = axes[1 + q + k]
@@ -517,7 +517,7 @@ def plot_safety_filter(run, *, unfiltered=None, barrier_labels=None, control_lab
                 ax.axhline(value, color="tab:red", ls=":", lw=1.3)
         _shade_changed(ax, t, changed)
         ax.set_ylabel(label)
-        ax.legend(fontsize=7, loc="best")
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
 
     for ax in axes:
         ax.grid(True, alpha=0.3)

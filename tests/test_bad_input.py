@@ -15,7 +15,8 @@ def double_integrator(**kwargs):
 
 def test_not_control_affine():
     x, u = Variable("x"), Variable("u")
-    with pytest.raises(ValueError, match=r"not control affine.*depends on the control u"):
+    with pytest.raises(ValueError, match=r"not affine in the control: the coefficient of u in entry 0 is \(2 \* u\), "
+                                         r"which depends on \['u'\]"):
         ControlAffineModel.from_dynamics(state=[x], control=[u], dynamics=[x + u * u])
 
 

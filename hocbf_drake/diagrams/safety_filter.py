@@ -1,0 +1,350 @@
+"""An HOCBF safety filter inserted between any Drake controller and its plant.
+
+The filter is a HocbfClfController with `use_nominal_control=True`: at each
+`t_k = k dt` it solves (eq. 20 with the cost of a safety filter)
+
+    min  (u - u_nom)^T H (u - u_nom)
+    s.t. L_f psi_{m-1} + L_g psi_{m-1} u + alpha_m(psi_{m-1}) >= 0   every HOCBF (eq. 18)
+         u_min <= u <= u_max
+
+and holds the answer until t_{k+1}. Where `u_nom` already satisfies every
+row and the bound, the answer is `u_nom` itself: far from the boundary the
+nominal control passes through unchanged.
+
+```
+                        +--------------- safety filter ---------------+
+ nominal controller --> | nominal_control                             |
+ (PD, LQR, yours)       |        HocbfClfController       control ---+--> plant actuation
+                        | state                                       |
+                        +---^-----------------------------------------+
+ plant state ---------------+
+```
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.primitives import LogVectorOutput, VectorLogSink, ZeroOrderHold
+
+from hocbf_drake.compile import compile_expressions
+from hocbf_drake.qp import QpStatus
+from hocbf_drake.systems.controller import HocbfClfController, InfeasibleQpError
+
+__all__ = [
+    "SafetyFilterLoggers",
+    "SafetyFilterRun",
+    "add_safety_filter",
+    "add_safety_filter_loggers",
+    "simulate_safety_filter",
+]
+
+
+def _source_of(builder, input_port):
+    """The OutputPort connected to `input_port` in `builder`, or None."""
+    key = (input_port.get_system(), input_port.get_index())
+    for (system, index), (source, out_index) in builder.connection_map().items():
+        if system is key[0] and index == key[1]:
+            return source.get_output_port(out_index)
+    return None
+
+
+def _port_label(port):
+    return f"{port.get_system().get_name()!r}.{port.get_name()!r}"
+
+
+def add_safety_filter(builder, *, model, hocbfs, dt, plant_state_port, plant_actuation_port,
+                      nominal_control_port=None, parameter_ports=None, name="safety_filter",
+                      **controller_kwargs):
+    """Adds an HOCBF safety filter to `builder`: nominal -> filter -> plant.
+
+    Either give `nominal_control_port`, or leave it None to insert the filter
+    into an existing connection: the output now connected to
+    `plant_actuation_port` is disconnected from it and becomes the nominal
+    control.
+
+    Args:
+        builder: the DiagramBuilder holding the plant and the nominal controller.
+        model: the ControlAffineModel of the plant (e.g. `MultibodyModel(...).model`);
+            its state must be what `plant_state_port` outputs, in that order,
+            and its control what `plant_actuation_port` takes.
+        hocbfs: the HOCBF objects on `model`.
+        dt: the filter's sample period, > 0.
+        plant_state_port: the plant's state output (for a MultibodyPlant,
+            `plant.get_state_output_port()`).
+        plant_actuation_port: the plant's control input (for a MultibodyPlant,
+            `plant.get_actuation_input_port()`).
+        nominal_control_port: the nominal controller's output, or None (see above).
+        parameter_ports: {group: OutputPort} feeding the model's run-time
+            parameter groups; groups left out stay unconnected for the caller.
+        name: the filter's system name.
+        **controller_kwargs: further HocbfClfController arguments (clfs,
+            control_weight, infeasibility_policy, check_initial_state, solver,
+            fallback).
+
+    Returns:
+        The HocbfClfController added (its `control` drives the plant).
+
+    Raises:
+        ValueError: port sizes disagree with the model, the actuation input is
+            connected to something other than the nominal control, or no
+            nominal control is given and none is connected.
+    """
+    if "use_nominal_control" in controller_kwargs:
+        raise ValueError("a safety filter always uses its nominal control; do not pass "
+                         "use_nominal_control")
+    n, q = model.num_states, model.num_controls
+    if plant_state_port.size() != n:
+        raise ValueError(f"the state port {_port_label(plant_state_port)} has size "
+                         f"{plant_state_port.size()}, the model {model.name!r} has {n} states")
+    if plant_actuation_port.size() != q:
+        raise ValueError(f"the actuation port {_port_label(plant_actuation_port)} has size "
+                         f"{plant_actuation_port.size()}, the model {model.name!r} has {q} "
+                         "controls")
+    current = _source_of(builder, plant_actuation_port)
+    if nominal_control_port is None:
+        if current is None:
+            raise ValueError(f"the actuation port {_port_label(plant_actuation_port)} is not "
+                             "connected: pass nominal_control_port")
+        nominal_control_port = current
+    elif current is not None and current is not nominal_control_port and not (
+            current.get_system() is nominal_control_port.get_system()
+            and current.get_index() == nominal_control_port.get_index()):
+        raise ValueError(f"the actuation port {_port_label(plant_actuation_port)} is already "
+                         f"connected to {_port_label(current)}, not to the nominal control "
+                         f"{_port_label(nominal_control_port)}")
+    if nominal_control_port.size() != q:
+        raise ValueError(f"the nominal control {_port_label(nominal_control_port)} has size "
+                         f"{nominal_control_port.size()}, the model has {q} controls")
+    if current is None and builder.IsConnectedOrExported(plant_actuation_port):
+        raise ValueError(f"the actuation port {_port_label(plant_actuation_port)} is exported "
+                         "from the diagram; the filter cannot drive it")
+    parameter_ports = dict(parameter_ports or {})
+    unknown = set(parameter_ports) - set(model.parameters)
+    if unknown:
+        raise ValueError(f"unknown parameter group(s) {sorted(unknown)}; the model has "
+                         f"{list(model.parameters)}")
+    controller = HocbfClfController(model=model, hocbfs=hocbfs, dt=dt,
+                                    use_nominal_control=True, **controller_kwargs)
+    # Only now, with every argument checked, is the builder changed.
+    if current is not None:
+        builder.Disconnect(current, plant_actuation_port)
+    builder.AddNamedSystem(name, controller)
+    builder.Connect(plant_state_port, controller.get_state_input_port())
+    builder.Connect(nominal_control_port, controller.get_nominal_control_input_port())
+    builder.Connect(controller.get_control_output_port(), plant_actuation_port)
+    for group, port in parameter_ports.items():
+        builder.Connect(port, controller.get_parameter_input_port(group))
+    return controller
+
+
+@dataclass
+class SafetyFilterLoggers:
+    """Loggers around a safety filter, and the sample-and-hold of its nominal control.
+
+    Attributes:
+        controller: the filter (HocbfClfController).
+        nominal_hold: a ZeroOrderHold sampling the nominal control at the
+            filter's sample times, so its log holds exactly the u_nom each QP saw.
+        state_logger: the plant state at every integrator step.
+        nominal_logger, control_logger, diagnostics_logger: the held nominal
+            control, the filtered control and the diagnostics, every dt.
+    """
+
+    controller: HocbfClfController
+    nominal_hold: ZeroOrderHold
+    state_logger: VectorLogSink
+    nominal_logger: VectorLogSink
+    control_logger: VectorLogSink
+    diagnostics_logger: VectorLogSink
+
+    def clear(self, context):
+        """Empties every log in a root context."""
+        for logger in (self.state_logger, self.nominal_logger, self.control_logger,
+                       self.diagnostics_logger):
+            logger.FindMutableLog(context).Clear()
+
+    def collect(self, context, *, parameters=None, error=None, tolerance=1e-6):
+        """The SafetyFilterRun logged in a root context.
+
+        Args:
+            context: the root context the Simulator ran.
+            parameters: the model's run-time parameter values (if it has any),
+                as for HOCBF.evaluate.
+            error: the InfeasibleQpError that ended the run, if any.
+            tolerance: `|u - u_nom|` above this (max norm, relative to
+                `1 + |u_nom|`) counts as the filter changing the control.
+        """
+        controller = self.controller
+        model = controller.model
+        layout = controller.layout
+        diagnostics = self.diagnostics_logger.FindLog(context).data()
+        controls = self.control_logger.FindLog(context).data()
+        nominal = self.nominal_logger.FindLog(context).data()
+        states = self.state_logger.FindLog(context)
+        # Each log column at t_j is published before the QP at t_j: the last
+        # column stamped with a QP time holds that QP's answer and its u_nom.
+        column = {}
+        for j in range(diagnostics.shape[1]):
+            column[float(diagnostics[layout.time, j])] = j
+        times = np.array(sorted(column))
+        cols = [column[t] for t in times]
+        fine_t, fine_x = states.sample_times(), states.data().T
+        index = np.searchsorted(fine_t, times)
+        index = np.minimum(index, len(fine_t) - 1)
+        if not np.allclose(fine_t[index], times, rtol=0.0, atol=1e-12):
+            raise RuntimeError("the state log lacks some QP sample times")
+        diag = diagnostics[:, cols]
+        hocbfs = controller.hocbfs
+        x = fine_x[index]
+        u, u_nom = controls[:, cols].T.copy(), nominal[:, cols].T.copy()
+        nominal_safe = np.ones(len(times), dtype=bool)
+        nominal_margin = {}
+        for h in hocbfs:
+            k = controller.get_class_k_parameters(context, h.name)
+            margins = []
+            for xk, tk, uk in zip(x, times, u_nom):
+                row = h.evaluate(xk, tk, parameters, k)
+                margins.append(float(row.a @ uk + row.c))
+            nominal_margin[h.name] = np.array(margins)
+            nominal_safe &= nominal_margin[h.name] >= 0.0
+        nominal_safe &= np.all((u_nom >= model.u_min) & (u_nom <= model.u_max), axis=1)
+        scale = 1.0 + np.abs(u_nom).max(axis=1) if len(u_nom) else np.zeros(0)
+        changed = np.abs(u - u_nom).max(axis=1, initial=0.0) > tolerance * scale
+        barrier_fn = compile_expressions([h.b for h in hocbfs], model.argument_groups(),
+                                         name="barriers")
+        theta = [] if parameters is None else _flat_parameters(model, parameters)
+        has_time = model.time is not None
+        b_fine = np.array([barrier_fn(xk.tolist(), [tk] if has_time else [], theta)
+                           for xk, tk in zip(fine_x, fine_t)]).reshape(len(fine_t), len(hocbfs))
+        status = diag[layout.status].astype(int)
+        failed = np.flatnonzero(status != QpStatus.SOLVED)
+        return SafetyFilterRun(
+            t=times, x=x, u=u, u_nominal=u_nom,
+            psi_all={h.name: diag[layout.psi[h.name]].copy() for h in hocbfs},
+            active_all={h.name: diag[layout.active[h.name]].astype(bool) for h in hocbfs},
+            status=status, changed=changed, nominal_safe=nominal_safe,
+            nominal_margin=nominal_margin, t_fine=fine_t.copy(), x_fine=fine_x.copy(),
+            b_fine={h.name: b_fine[:, i].copy() for i, h in enumerate(hocbfs)},
+            feasible=error is None and failed.size == 0,
+            infeasible_time=(error.time if error is not None
+                             else float(times[failed[0]]) if failed.size else None),
+            message=str(error) if error is not None else "",
+            t_final=float(context.get_time()),
+            u_min=model.u_min.copy(), u_max=model.u_max.copy())
+
+
+def _flat_parameters(model, parameters):
+    return model.numeric_arguments(np.zeros(model.num_states), 0.0, parameters)[2]
+
+
+def add_safety_filter_loggers(builder, *, controller, plant_state_port):
+    """Logs the plant state, the nominal and filtered controls and diagnostics.
+
+    Call after add_safety_filter, before `builder.Build()`.
+
+    Args:
+        builder: the DiagramBuilder holding the filter.
+        controller: the filter returned by add_safety_filter.
+        plant_state_port: the plant's state output (the filter's state input).
+
+    Returns:
+        SafetyFilterLoggers.
+    """
+    nominal = _source_of(builder, controller.get_nominal_control_input_port())
+    if nominal is None:
+        raise ValueError("the filter's nominal_control input is not connected")
+    dt = controller.dt
+    hold = builder.AddNamedSystem(f"{controller.get_name()}_nominal_hold",
+                                  ZeroOrderHold(dt, controller.model.num_controls))
+    builder.Connect(nominal, hold.get_input_port())
+    loggers = {
+        "state_logger": LogVectorOutput(plant_state_port, builder),  # every step
+        "nominal_logger": LogVectorOutput(hold.get_output_port(), builder, publish_period=dt),
+        "control_logger": LogVectorOutput(controller.get_control_output_port(), builder,
+                                          publish_period=dt),
+        "diagnostics_logger": LogVectorOutput(controller.get_diagnostics_output_port(),
+                                              builder, publish_period=dt),
+    }
+    for label, logger in loggers.items():
+        logger.set_name(f"{controller.get_name()}_{label}")
+    return SafetyFilterLoggers(controller=controller, nominal_hold=hold, **loggers)
+
+
+@dataclass
+class SafetyFilterRun:
+    """One filtered run, sampled at the filter's QP times t_k (and finer for b).
+
+    Attributes:
+        t: (N,) QP sample times.
+        x: (N, n) the plant state each QP saw.
+        u: (N, q) the filtered control (held on [t_k, t_k + dt)).
+        u_nominal: (N, q) the nominal control each QP saw.
+        psi_all: {HOCBF name: (m, N)} the chain at x[k] (row 0 is b).
+        active_all: {HOCBF name: (N,)} True where the row was active.
+        status: (N,) QpStatus values.
+        changed: (N,) True where the filter changed the nominal control.
+        nominal_safe: (N,) True where u_nominal satisfied every HOCBF row
+            and the control bound (then the QP's answer is u_nominal).
+        nominal_margin: {HOCBF name: (N,)} `a . u_nom + c` of each row.
+        t_fine: (M,) every integrator step.
+        x_fine: (M, n) the state there.
+        b_fine: {HOCBF name: (M,)} each barrier b at every integrator step.
+        feasible: False if a QP failed.
+        infeasible_time: the time of the first failed QP, or None.
+        message: the controller's message for it, or "".
+        t_final: the end of the run.
+        u_min, u_max: the model's control bound.
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    u_nominal: np.ndarray
+    psi_all: dict
+    active_all: dict
+    status: np.ndarray
+    changed: np.ndarray
+    nominal_safe: np.ndarray
+    nominal_margin: dict
+    t_fine: np.ndarray
+    x_fine: np.ndarray
+    b_fine: dict
+    feasible: bool
+    infeasible_time: float | None
+    message: str
+    t_final: float
+    u_min: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    u_max: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def min_barrier(self):
+        """{HOCBF name: min of b over every integrator step} (NaN for an empty run)."""
+        return {name: float(np.min(b)) if b.size else np.nan for name, b in self.b_fine.items()}
+
+
+def simulate_safety_filter(diagram, loggers, *, context, duration, parameters=None):
+    """Runs a Diagram holding a safety filter; returns the SafetyFilterRun.
+
+    Args:
+        diagram: the built Diagram.
+        loggers: its SafetyFilterLoggers.
+        context: a root context of `diagram` with the initial state set
+            (its logs are cleared here).
+        duration: the simulated time, > 0.
+        parameters: the model's run-time parameter values, if any.
+
+    Returns:
+        A SafetyFilterRun; a QP failure under policy "stop" ends the run
+        (`feasible` False, `message` says why).
+    """
+    if not (np.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration={duration!r} must be finite and > 0")
+    loggers.clear(context)
+    simulator = Simulator(diagram, context)
+    error = None
+    try:
+        simulator.Initialize()
+        simulator.AdvanceTo(float(duration))
+    except InfeasibleQpError as e:
+        error = e
+    return loggers.collect(context, parameters=parameters, error=error)
