@@ -37,6 +37,33 @@ def timed_search(scenario, executor, args):
     return time.perf_counter() - start, result
 
 
+def throughput(scenario, args, *, workers=(1, 2)):
+    """The same search serially and on process pools of `workers` (started and warmed first).
+
+    Args:
+        scenario: a parameterization scenario (RobotScenario).
+        args: an object with samples, iterations, seed.
+        workers: the pool sizes.
+
+    Returns:
+        [(label, worker processes used, wall s, ParameterizationResult)], the
+        serial run first; every pool's samples equal the serial run's.
+    """
+    rows = []
+    _warm(scenario)
+    wall, serial = timed_search(scenario, SerialExecutor(), args)
+    rows.append(("serial, this process", 1, wall, serial))
+    context = multiprocessing.get_context("spawn")
+    for n in workers:
+        with concurrent.futures.ProcessPoolExecutor(max_workers=n, mp_context=context) as pool:
+            pids = set(pool.map(_warm, [scenario] * (4 * n)))
+            wall, result = timed_search(scenario, pool, args)
+        if result.samples != serial.samples:
+            raise RuntimeError("a process pool changed the answer")
+        rows.append((f"process pool, {n} worker{'s' * (n > 1)}", len(pids), wall, result))
+    return rows
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--samples", type=int, default=120)
@@ -56,19 +83,8 @@ def main(argv=None):
     print(f"  scenario: robot, {args.form} barrier, u2 >= -0.5 "
           f"{'on' if args.lower_bound else 'off'}; {args.samples} samples, "
           f"{args.iterations} descent steps each, seed {args.seed}")
-    rows = []
-    _warm(scenario)
-    wall, serial = timed_search(scenario, SerialExecutor(), args)
-    rows.append(("serial, this process", 1, wall, serial))
-    context = multiprocessing.get_context("spawn")
-    for workers in (1, 2):
-        with concurrent.futures.ProcessPoolExecutor(max_workers=workers,
-                                                    mp_context=context) as pool:
-            pids = set(pool.map(_warm, [scenario] * (4 * workers)))
-            wall, result = timed_search(scenario, pool, args)
-        assert result.samples == serial.samples, "a pool changed the answer"
-        rows.append((f"process pool, {workers} worker{'s' * (workers > 1)}", len(pids), wall,
-                     result))
+    rows = throughput(scenario, args)
+    serial = rows[0][3]
     runs = serial.num_runs
     print(f"  {serial.num_feasible} of {args.samples} samples feasible; {runs} closed-loop "
           f"runs per search (30 s horizon, full or stopped after t_a)")

@@ -19,7 +19,7 @@ A checked answer is then polished: from the rows it holds near equality, a
 few active-set steps solve the KKT system of the equality-constrained QP
 exactly until every row holds and every multiplier is non-negative; that
 point is the exact optimum (the QP is convex) and is taken. If no such point
-is reached in four steps the solver's answer stands. Interior-point answers are
+is reached in six steps the solver's answer stands. Interior-point answers are
 accurate to about sqrt(tolerance) where a row is active with a zero
 multiplier (a robot at its speed limit, say); polishing makes them exact.
 """
@@ -171,6 +171,17 @@ class HocbfClfQp:
         self._upper = np.full(rows, np.inf)
         self._solvers = [(name, *_SOLVERS[name]()) for name in (solver, fallback) if name]
 
+    def problem(self):
+        """The data of the QP last solved (or about to be), as copies.
+
+        Returns:
+            (Q, b, G, h) of `min 0.5 z^T Q z + b^T z  s.t.  G z >= h` over
+            z = (u, delta), every row (HOCBF, CLF, bounds) unit-norm scaled
+            as solved; a row switched off has h = -inf. The constant of the
+            cost is dropped.
+        """
+        return self._Q.copy(), self._b.copy(), self._G.copy(), self._h.copy()
+
     @property
     def solvers(self):
         """[(name, solver, SolverOptions)] in the order they are tried."""
@@ -277,11 +288,12 @@ class HocbfClfQp:
         solves the KKT system of the equality-constrained QP on the set, drops
         the row of most negative multiplier, or adds the most violated row,
         until the point satisfies every row with non-negative multipliers
-        (then it is the optimum: the QP is convex), at most four steps.
+        (then it is the optimum: the QP is convex), at most six steps; a
+        singular step drops the rows that depend linearly on others.
         """
         G, h, Q_inv, b = self._G, self._h, self._Q_inv, self._b
         active = list(np.flatnonzero(residual <= 1e-4))
-        for _ in range(4):
+        for _ in range(6):
             # z = Q^-1 (G_S^T lam - b), with G_S z = h_S
             GS = G[active]
             GQ = GS @ Q_inv
@@ -294,8 +306,12 @@ class HocbfClfQp:
                     lam = np.linalg.solve(M, rhs)
                 except np.linalg.LinAlgError:
                     lam = None
-            if lam is None:
-                return None
+            if lam is None:  # a repeated row (a speed limit equal to a bound, say)
+                independent = _independent(G, active)
+                if len(independent) == len(active):
+                    return None
+                active = independent
+                continue
             if lam.size and lam.min() < -1e-10:
                 del active[int(np.argmin(lam))]
                 continue
@@ -322,3 +338,19 @@ class HocbfClfQp:
             best = np.where(a > 0, a * self._u_max, a * self._u_min)
         best[a == 0] = 0.0
         return np.asarray(barrier_c, dtype=float) + best.sum(axis=1)
+
+
+def _independent(G, rows):
+    """The rows, in order, less each one linearly dependent on those kept before it.
+
+    A row that repeats another (or is a combination of others) makes the KKT
+    system singular; its multiplier can be carried by the rows it depends on.
+    """
+    if len(rows) <= 1 or np.linalg.matrix_rank(G[rows], tol=1e-10) == len(rows):
+        return list(rows)
+    keep = []
+    for i in rows:
+        candidate = keep + [i]
+        if np.linalg.matrix_rank(G[candidate], tol=1e-10) == len(candidate):
+            keep = candidate
+    return keep

@@ -8,6 +8,7 @@ import matplotlib.image
 import numpy as np
 import pytest
 
+from hocbf_drake.casestudies import explore as casestudy
 from hocbf_drake.plotting import plot_exploration
 from hocbf_drake.scenarios.explore import FIG4_ROUTE, FIG4_WORLD, OUTCOMES, run
 
@@ -123,12 +124,12 @@ def test_small_study_shares_sum_to_one(example, capsys):
     assert "completed" in out and "wall time" in out
 
 
-def test_meshcat_scene_of_the_visualized_diagram(example):
+def test_meshcat_scene_of_the_visualized_diagram():
     from pydrake.geometry import Meshcat
 
     meshcat = Meshcat()
-    config = replace(example.library_config(), duration=1.0)
-    loop = example.make_visualized_loop(config, meshcat, prefix="fig4")
+    config = replace(casestudy.library_config(), duration=1.0)
+    loop = casestudy.make_visualized_loop(config, meshcat, prefix="fig4")
     result = run(config, loop=loop)
     assert result.outcome == "timeout" and result.t_final == pytest.approx(1.0)
     visualizer = loop.extras["visualizer"]
@@ -140,8 +141,8 @@ def test_meshcat_scene_of_the_visualized_diagram(example):
         assert meshcat.HasPath(visualizer.destination_path(j))
     assert meshcat.HasPath(visualizer.current_destination_path)
     # The visualizer only publishes: the watched run is the plain one.
-    watched, _ = example.watch(example.library_config(), meshcat, record=False)
-    plain = run(example.library_config())
+    watched, _ = casestudy.watch(casestudy.library_config(), meshcat, record=False)
+    plain = run(casestudy.library_config())
     assert watched.outcome == plain.outcome == "deadlock"
     np.testing.assert_array_equal(watched.x, plain.x)
 

@@ -1,4 +1,4 @@
-"""The robot example script: the paper's optimum, Fig. 3, a tiny parameterization search."""
+"""The robot case study (hocbf_drake.casestudies.robot) and its example script."""
 
 import importlib.util
 from pathlib import Path
@@ -7,6 +7,7 @@ import matplotlib.image
 import numpy as np
 import pytest
 
+from hocbf_drake.casestudies import robot as casestudy
 from hocbf_drake.plotting import RobotPath, plot_robot_paths
 from hocbf_drake.scenarios.robot import PAPER_OPTIMUM
 
@@ -28,8 +29,8 @@ def example():
 
 
 @pytest.fixture(scope="module")
-def optimum(example):
-    rows = example.optimum_rows()
+def optimum():
+    rows = casestudy.optimum_rows()
     return {(r["form"], r["lower_bound"]): r for r in rows}
 
 
@@ -100,10 +101,10 @@ def test_figures_written(example, tmp_path, capsys):
     assert "DIFFERS FROM THE PAPER" in out
 
 
-def test_figure3a_marks_infeasible_parameters(example, tmp_path):
-    rows = example.figure3a(tmp_path / "a.png", example.base_config(),
-                            parameters=(PAPER_OPTIMUM, (1.0, 1.0, 1.0, 1.0)),
-                            yds=(example.YD_LEFT,))
+def test_figure3a_marks_infeasible_parameters(tmp_path):
+    rows = casestudy.figure3a(tmp_path / "a.png", casestudy.base_config(),
+                              parameters=(PAPER_OPTIMUM, (1.0, 1.0, 1.0, 1.0)),
+                              yds=(casestudy.YD_LEFT,))
     assert rows[0]["feasible"] is True
     assert rows[1]["feasible"] is False and rows[1]["fail_time"] == pytest.approx(8.3, abs=0.05)
     assert (tmp_path / "a.png").stat().st_size > 10_000

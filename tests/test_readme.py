@@ -25,6 +25,26 @@ def test_compose_a_diagram_example_runs_and_is_safe():
     assert np.all(diag.psi["gap"] >= 0.0)
 
 
+def test_sensor_diagram_example_runs_and_is_safe():
+    namespace = {}
+    exec(compile(python_blocks()[1], str(README), "exec"), namespace)
+    context, sensor = namespace["context"], namespace["sensor"]
+    xy = namespace["log"].FindLog(context).data()[:2].T
+    assert context.get_time() == 60.0 and len(xy) == 601
+    for xo, yo, _, r in namespace["world"]:  # b >= 0 at every sample, for every obstacle
+        assert np.hypot(xy[:, 0] - xo, xy[:, 1] - yo).min() >= r - 1e-6
+    assert np.hypot(*(xy[-1] - (45.0, 30.0))) < 1.0  # it reached the destination
+    seen = sensor.detection_times(sensor.GetMyContextFromRoot(context))
+    assert np.isfinite(seen[0])  # the obstacle on its way entered the QP once seen
+
+
+def test_the_main_job_is_reproduce():
+    text = README.read_text()
+    block = text.split("<!-- ci:main -->", 1)[1].split("```", 2)[1]
+    assert "hocbf-drake reproduce --out results" in block
+    assert "pip install -e ." in block
+
+
 def test_ci_runs_the_readme_test_command():
     text = README.read_text()
     ci = (README.parent / ".ci" / "run").read_text()

@@ -60,11 +60,14 @@ class ExploreConfig:
         duration: the longest simulated time (s).
         stall_time: seconds standing still short of a destination that make
             a deadlock.
+
+    The sequences are declared as lists (so `pydrake.common.yaml.yaml_load_typed`
+    reads them from YAML) and stored as tuples.
     """
 
-    world: tuple = FIG4_WORLD
-    route: tuple = FIG4_ROUTE
-    start: tuple = (12.0, 0.0)
+    world: list[list[float]] = FIG4_WORLD
+    route: list[list[float]] = FIG4_ROUTE
+    start: list[float] = (12.0, 0.0)
     theta0: float = math.atan2(35.0, 27.0)
     v_init: float = 1.0
     p1: float = PAPER_OPTIMUM[0]
@@ -81,7 +84,7 @@ class ExploreConfig:
     num_slots: int | None = None
     waypoints: str = "arrival"
     arrival_radius: float = 1.0
-    timetable: tuple = FIG4_TIMETABLE
+    timetable: list[float] = FIG4_TIMETABLE
     heading_form: str = "wrapped"
     speed_target: str = "constant"
     u1_max: float = 0.2
@@ -90,8 +93,8 @@ class ExploreConfig:
     v_min: float = 0.0
     v_max: float = 2.0
     vd: float = 2.0
-    clf_rates: tuple = (10.0, 10.0)
-    slack_weights: tuple = (1.0, 1.0)
+    clf_rates: list[float] = (10.0, 10.0)
+    slack_weights: list[float] = (1.0, 1.0)
     dt: float = 0.1
     duration: float = 250.0
     stall_time: float = 10.0
@@ -118,6 +121,13 @@ class ExploreConfig:
             raise ValueError(f"ExploreConfig.route={self.route!r} needs (x, y) rows")
         self.world = tuple(tuple(float(v) for v in row) for row in world)
         self.route = tuple(tuple(float(v) for v in row) for row in route)
+        for name, size in (("start", 2), ("clf_rates", 2), ("slack_weights", 2),
+                           ("timetable", None)):
+            value = tuple(float(v) for v in np.asarray(getattr(self, name), float).reshape(-1))
+            if size is not None and len(value) != size:
+                raise ValueError(
+                    f"ExploreConfig.{name}={getattr(self, name)!r} needs {size} values")
+            setattr(self, name, value)
 
     @property
     def class_k_parameters(self):

@@ -39,6 +39,9 @@ class RobotConfig:
         clf_rates: (heading, speed) c3 of the CLFs.
         slack_weights: (heading, speed) slack weights.
         dt: the QP period (s); duration: simulated time (s).
+
+    The pairs are declared `list[float]` (so `pydrake.common.yaml.yaml_load_typed`
+    reads them from YAML sequences) and stored as tuples.
     """
 
     p1: float = PAPER_OPTIMUM[0]
@@ -51,15 +54,15 @@ class RobotConfig:
     u2_lower_bound: bool = True
     v_min: float = 0.0
     v_max: float = 2.0
-    start: tuple = (5.0, 25.0)
+    start: list[float] = (5.0, 25.0)
     theta0: float = 0.0
     v_init: float = 2.0
-    obstacle: tuple = (32.0, 25.0)
+    obstacle: list[float] = (32.0, 25.0)
     radius: float = 7.0
-    destination: tuple = (45.0, 25.0000001)
+    destination: list[float] = (45.0, 25.0000001)
     vd: float = 2.0
-    clf_rates: tuple = (10.0, 10.0)
-    slack_weights: tuple = (1.0, 1.0)
+    clf_rates: list[float] = (10.0, 10.0)
+    slack_weights: list[float] = (1.0, 1.0)
     dt: float = 0.1
     duration: float = 30.0
 

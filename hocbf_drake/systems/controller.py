@@ -134,14 +134,22 @@ class HocbfClfController(LeafSystem):
             state lies in C_1 ∩ ... ∩ C_m of every HOCBF.
         solver: the QP solver, "clarabel" or "osqp" (see HocbfClfQp).
         fallback: the solver tried when the first fails ("osqp", "clarabel", None).
+        intersample: None (the paper's sampled rows, safe at the sample times)
+            or "interval": every HOCBF row must hold with a margin mu_k that
+            bounds how much the row can fall over one period (an interval
+            enclosure of the states reachable under any held u in U, see
+            hocbf_drake.intersample), so it holds between samples too
+            (Remark 8). Needs finite control bounds and power-family class-K.
 
     Raises:
-        ValueError: bad dt, policy, duplicate names, or barriers of another model.
+        ValueError: bad dt, policy, duplicate names, barriers of another model,
+            or an `intersample` choice the model or barriers do not support.
     """
 
     def __init__(self, *, model, hocbfs, clfs=(), dt, control_weight=None,
                  use_nominal_control=False, infeasibility_policy="stop",
-                 check_initial_state=True, solver="clarabel", fallback="osqp"):
+                 check_initial_state=True, solver="clarabel", fallback="osqp",
+                 intersample=None):
         super().__init__()
         hocbfs, clfs = list(hocbfs), list(clfs)
         if not (np.isfinite(dt) and dt > 0):
@@ -155,6 +163,8 @@ class HocbfClfController(LeafSystem):
         for c in hocbfs + clfs:
             if c.model is not model:
                 raise ValueError(f"{c.name!r} was built on another model than {model.name!r}")
+        if intersample not in (None, "interval"):
+            raise ValueError(f"intersample={intersample!r} must be None or 'interval'")
         self._model = model
         self._hocbfs = hocbfs
         self._clfs = clfs
@@ -191,6 +201,11 @@ class HocbfClfController(LeafSystem):
             period_sec=self._dt, offset_sec=0.0, update=self._update)
 
         self._rows, self._index = _compile_rows(model, hocbfs, clfs, starts[-1])
+        self._intersample = None
+        if intersample == "interval" and hocbfs:
+            from hocbf_drake.intersample import IntersampleMargin
+
+            self._intersample = IntersampleMargin(model=model, hocbfs=hocbfs, dt=self._dt)
 
     # Ports and parameters.
     def get_state_input_port(self):
@@ -217,6 +232,11 @@ class HocbfClfController(LeafSystem):
     @property
     def model(self):
         return self._model
+
+    @property
+    def intersample(self):
+        """The IntersampleMargin of option intersample="interval", or None."""
+        return self._intersample
 
     @property
     def uses_nominal_control(self):
@@ -285,11 +305,29 @@ class HocbfClfController(LeafSystem):
         x, theta = self._inputs(context)
         t = context.get_time()
         k = context.get_numeric_parameter(self._class_k_index).value()
-        values = np.array(self._rows(x.tolist(), [t] if self._model.time is not None else [],
-                                     theta.tolist(), k.tolist()))
         ix = self._index
+        try:
+            values = np.array(self._rows(x.tolist(), [t] if self._model.time is not None
+                                         else [], theta.tolist(), k.tolist()))
+        except (OverflowError, ZeroDivisionError):  # a huge input: no finite row
+            values = np.full(ix.size, np.nan)
         G, h, psi = values[ix.rows], values[ix.bounds], values[ix.psi]
-        off = ix.switchable[~(values[ix.enabled] > 0.5)]  # rows switched off (eq. 18 idle)
+        flags = values[ix.enabled]
+        if not np.isfinite(flags).all():  # cannot tell whether a row applies: no QP
+            h[:] = np.nan
+        off = ix.switchable[~(flags > 0.5)]  # rows switched off (eq. 18 idle)
+        if not np.isfinite(psi[~np.isin(ix.psi_owner, off)]).all():
+            h[:] = np.nan  # a row in use has a non-finite psi (a class-K jet can hide it)
+        mu = None
+        if self._intersample is not None:  # a . u + c >= mu_k: safe between samples
+            nb, q = len(self._hocbfs), self._model.num_controls
+            a = values[ix.barrier_a].reshape(nb, q)
+            mu = self._intersample.margins(x, t, theta, k, values[ix.barrier_c], a,
+                                           skip=off)
+            with np.errstate(invalid="ignore", over="ignore"):  # non-finite: NON_FINITE
+                norm = np.sqrt((a * a).sum(axis=1))
+                norm[norm == 0.0] = 1.0
+                h[:nb] += mu / norm
         if off.size:
             G[off] = 0.0
             h[off] = -np.inf
@@ -313,19 +351,30 @@ class HocbfClfController(LeafSystem):
         if self._policy == "stop":
             on = np.setdiff1d(np.arange(len(self._hocbfs)), off)
             raise self._error(t, x, theta, status, values[ix.barrier_a].reshape(
-                len(self._hocbfs), self._model.num_controls), values[ix.barrier_c], on)
+                len(self._hocbfs), self._model.num_controls), values[ix.barrier_c], on,
+                mu=mu, flags=flags)
         diag[self.layout.held] = 1.0
         diag[self.layout.margin_indices] = np.nan
         discrete_state.set_value(self._diagnostics_state, diag)
         # The control keeps its last value (policy "hold").
 
-    def _error(self, t, x, theta, status, A, c, on):
+    def _error(self, t, x, theta, status, A, c, on, mu=None, flags=None):
         conflicts = []
         if status == QpStatus.NON_FINITE:
             if not np.isfinite(x).all():
                 conflicts.append(f"the state input holds non-finite values {x.tolist()}")
+            elif flags is not None and not np.isfinite(flags).all():
+                conflicts.append(f"a row's enabled flag (a parameter input) is not finite, so "
+                                 f"it is unknown whether the row applies: {theta.tolist()}")
             elif not np.isfinite(theta).all():
                 conflicts.append(f"a parameter input holds non-finite values {theta.tolist()}")
+            elif mu is not None and not np.isfinite(mu[on]).all():
+                for i in on:
+                    if not np.isfinite(mu[i]):
+                        conflicts.append(
+                            f"the inter-sample margin of the HOCBF {self._hocbfs[i].name!r} is "
+                            f"{float(mu[i])!r}: no enclosure of the states reachable in one "
+                            f"period dt={self._dt!r} was found")
             else:
                 for i, h in ((i, self._hocbfs[i]) for i in on):
                     if not (np.isfinite(A[i]).all() and np.isfinite(c[i])):
@@ -334,7 +383,7 @@ class HocbfClfController(LeafSystem):
                             f" c={float(c[i])!r}")
                 conflicts = conflicts or ["a CLF row or the nominal control is not finite"]
         else:
-            margins = self._qp.margins_within_bounds(A, c)
+            margins = self._qp.margins_within_bounds(A, c if mu is None else c - mu)
             for i, h in ((i, self._hocbfs[i]) for i in on):
                 if margins[i] < 0:
                     conflicts.append(
@@ -348,6 +397,10 @@ class HocbfClfController(LeafSystem):
                 conflicts.append(
                     f"the HOCBF rows together conflict with the control bound "
                     f"[{self._model.u_min.tolist()}, {self._model.u_max.tolist()}]: {rows}")
+        if mu is not None and status != QpStatus.NON_FINITE:
+            conflicts.append("each HOCBF row must hold with its inter-sample margin "
+                             "(a . u + c >= mu): mu = " + str(
+                                 {self._hocbfs[i].name: float(mu[i]) for i in on}))
         message = (f"HOCBF-CLF QP {status.name} at t={t!r}, state x={x.tolist()}: "
                    + "; ".join(conflicts))
         return InfeasibleQpError(message, time=t, state=x.copy(), status=status,
@@ -366,6 +419,7 @@ class _RowIndex:
     bounds: np.ndarray  # their right-hand sides h
     switchable: np.ndarray  # the HOCBFs with an `enabled` expression
     enabled: np.ndarray  # its value for each of them
+    size: int = 0  # the number of values the compiled function returns
 
 
 def _compile_rows(model, hocbfs, clfs, num_class_k):
@@ -411,5 +465,5 @@ def _compile_rows(model, hocbfs, clfs, num_class_k):
         rows.append(put([builder.line(f"-{x} / {norm}") for x in a] + slack))
         bounds += put([builder.line(f"{c} / {norm}")])
     index = _RowIndex(*(np.array(v, dtype=int) for v in (
-        psi, owner, bc, ba, rows, bounds, switchable, enabled)))
+        psi, owner, bc, ba, rows, bounds, switchable, enabled)), size=len(names))
     return builder.build(names), index

@@ -1,0 +1,177 @@
+"""All the benchmarks in one table, each against its baseline measured in the same run.
+
+Rows:
+
+* controller update (ACC QP; robot QP with 3 obstacle, 2 speed HOCBFs and 2
+  CLFs): `HocbfClfController.EvalUniquePeriodicDiscreteUpdate` at seeded
+  states, against the naive baseline (a fresh MathematicalProgram with
+  symbolic rows per step), from `controller_update.py` (medians over single
+  calls, rounds interleaved);
+* the 30 s robot closed loop (`run(RobotConfig())`: Diagram built, simulated
+  with Drake's Simulator, logs collected): its wall time and real-time
+  factor, against a constant-control Simulator baseline (the same plant fed
+  u = 0 by a ConstantVectorSource, the same state logger, 30 s), the two
+  timed alternately;
+* the parameterization search: simulations per second serially and on
+  process pools of 1 and 2 workers (the same samples), from `search.py`.
+
+    python benchmarks/run.py [--quick] [--markdown]
+"""
+
+import argparse
+import importlib.metadata
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import controller_update  # noqa: E402  (the benchmarks beside this file)
+import search  # noqa: E402
+
+from hocbf_drake.diagrams.robot import make_robot_diagram, unicycle_model  # noqa: E402
+from hocbf_drake.reproduce import machine_info  # noqa: E402
+from hocbf_drake.scenarios.robot import RobotConfig, RobotScenario, run  # noqa: E402
+
+
+def controller_rows(updates, rounds, repeats, warmup, seed):
+    """(case name, update median µs, naive median µs) for the ACC and robot QPs."""
+    rng = np.random.default_rng(seed)
+    cases = [controller_update.make_acc_case(rng, updates),
+             controller_update.make_unicycle_case(rng, updates)]
+    for case in cases:
+        controller_update.warm_up(case, warmup)
+    data, per_round, _, _, _ = controller_update.measure(cases, rounds, repeats)
+    out = []
+    for case in cases:
+        d = data[case.name]
+        speedups = [r["naive"] / r["update"] for r in per_round[case.name]]
+        out.append((case.name, float(np.median(d["update"])) * 1e-3,
+                    float(np.median(d["naive"])) * 1e-3, float(np.median(speedups))))
+    return out
+
+
+def constant_control_loop(config):
+    """The robot plant with u = 0 from a ConstantVectorSource and a state logger every dt."""
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
+
+    from hocbf_drake.systems.plant import ControlAffinePlant
+
+    builder = DiagramBuilder()
+    plant = builder.AddSystem(ControlAffinePlant(model=unicycle_model(num_obstacles=1)))
+    source = builder.AddSystem(ConstantVectorSource(np.zeros(2)))
+    builder.Connect(source.get_output_port(), plant.get_control_input_port())
+    LogVectorOutput(plant.get_state_output_port(), builder, publish_period=config.dt)
+    return builder.Build(), plant
+
+
+def closed_loop_rows(runs):
+    """Median wall times (s) of run(RobotConfig()) and of the constant-control baseline."""
+    from pydrake.systems.analysis import Simulator
+
+    config = RobotConfig()
+
+    def baseline():
+        diagram, plant = constant_control_loop(config)
+        simulator = Simulator(diagram)
+        context = simulator.get_mutable_context()
+        plant.set_state(plant.GetMyMutableContextFromRoot(context), config.x0)
+        simulator.AdvanceTo(config.duration)
+
+    def closed_loop():
+        result = run(config)
+        assert result.feasible and len(result.t) == round(config.duration / config.dt)
+
+    closed_loop(), baseline()  # warm-up
+    walls = {"closed": [], "baseline": [], "build": []}
+    for i in range(runs):
+        for name, fn in ((("closed", closed_loop), ("baseline", baseline)) if i % 2 == 0 else
+                         (("baseline", baseline), ("closed", closed_loop))):
+            start = time.perf_counter()
+            fn()
+            walls[name].append(time.perf_counter() - start)
+        start = time.perf_counter()
+        make_robot_diagram(config)
+        walls["build"].append(time.perf_counter() - start)
+    return config.duration, {k: float(np.median(v)) for k, v in walls.items()}
+
+
+def search_rows(samples, iterations, seed):
+    args = SimpleNamespace(samples=samples, iterations=iterations, seed=seed)
+    scenario = RobotScenario(RobotConfig(barrier_form="distance", u2_lower_bound=False))
+    rows = search.throughput(scenario, args)
+    return rows, rows[0][3].num_runs
+
+
+def table(rows, markdown):
+    headers = ("benchmark", "this library", "baseline (same run)", "ratio")
+    if markdown:
+        lines = ["| " + " | ".join(headers) + " |", "|---|---:|---:|---:|"]
+        lines += ["| " + " | ".join(r) + " |" for r in rows]
+        return "\n".join(lines)
+    widths = [max(len(h), *(len(r[j]) for r in rows)) for j, h in enumerate(headers)]
+    fmt = "  ".join(f"{{:<{w}}}" if j == 0 else f"{{:>{w}}}" for j, w in enumerate(widths))
+    return "\n".join([fmt.format(*headers), fmt.format(*("-" * w for w in widths)),
+                      *(fmt.format(*r) for r in rows)])
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="a few seconds: checks it runs")
+    parser.add_argument("--markdown", action="store_true", help="print a Markdown table")
+    parser.add_argument("--updates", type=int, default=1000,
+                        help="timed controller updates per case and repeat (default 1000)")
+    parser.add_argument("--runs", type=int, default=9,
+                        help="30 s closed-loop runs and baseline runs timed (default 9)")
+    parser.add_argument("--samples", type=int, default=60,
+                        help="search samples (default 60; 10 descent steps max each)")
+    parser.add_argument("--iterations", type=int, default=3)
+    parser.add_argument("--seed", type=int, default=20220701)
+    args = parser.parse_args(argv)
+    rounds, repeats, warmup = 8, 2, 200
+    if args.quick:
+        args.updates, args.runs, args.samples, args.iterations = 40, 2, 4, 1
+        rounds, repeats, warmup = 2, 1, 10
+    start = time.perf_counter()
+    machine = machine_info()
+    print(f"benchmarks, {time.strftime('%Y-%m-%d')}: {machine['platform']}, "
+          f"{machine['processor']}, os.cpu_count() = {os.cpu_count()}, "
+          f"Python {platform.python_version()}, Drake {importlib.metadata.version('drake')}, "
+          f"load average {os.getloadavg()[0]:.2f}", flush=True)
+    rows = []
+    for name, update, naive, speedup in controller_rows(args.updates, rounds, repeats, warmup,
+                                                       args.seed):
+        label = {"ACC": "ACC QP (1 HOCBF, 1 CLF)",
+                 "unicycle": "robot QP (5 HOCBFs, 2 CLFs)"}[name.split(" (")[0]]
+        rows.append((f"controller update, {label}, median", f"{update:.0f} µs",
+                     f"naive {naive:.0f} µs", f"naive / update {speedup:.1f}"))
+    horizon, walls = closed_loop_rows(args.runs)
+    rows.append((f"robot closed loop, {horizon:.0f} s (median wall)",
+                 f"{walls['closed'] * 1e3:.0f} ms",
+                 f"u = 0 Simulator {walls['baseline'] * 1e3:.0f} ms",
+                 f"loop / baseline {walls['closed'] / walls['baseline']:.1f}"))
+    rows.append(("  real-time factor", f"{horizon / walls['closed']:.0f}x",
+                 f"{horizon / walls['baseline']:.0f}x", ""))
+    found, runs = search_rows(args.samples, args.iterations, args.seed)
+    serial = found[0][2]
+    one = found[1][2]
+    for label, _, wall, _ in found[1:]:
+        rows.append((f"search, {label} ({runs} runs)", f"{runs / wall:.1f} runs/s",
+                     f"serial {runs / serial:.1f} runs/s",
+                     f"speed-up over 1 worker {one / wall:.2f}"))
+    print(table(rows, args.markdown))
+    print(f"(search: distance barrier, no u2 >= -0.5, {args.samples} samples, "
+          f"{args.iterations} descent steps; closed loop: {args.runs} runs each, alternating; "
+          f"wall time {time.perf_counter() - start:.0f} s, load average "
+          f"{os.getloadavg()[0]:.2f} at the end)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

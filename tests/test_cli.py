@@ -1,0 +1,228 @@
+"""The `hocbf-drake` command: reproduce --quick, each subcommand on a small file, bad files."""
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import matplotlib.image
+import pytest
+
+from hocbf_drake.cli import main
+from hocbf_drake.reproduce import PAPER
+
+DATA = Path(__file__).resolve().parent / "data"
+FIGURES = ("fig1_acc_control_vs_b.png", "fig2_acc_b_psi.png", "fig3a_parameters.png",
+           "fig3b_approach_angles.png", "fig3c_initial_speeds.png", "fig3d_obstacle_sizes.png",
+           "fig4_authors.png", "fig4_library.png")
+SUBCOMMANDS = ("acc", "robot", "explore", "tune", "check")
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce_quick")
+    status = main(["reproduce", "--quick", "--out", str(out), "--no-progress"])
+    report = json.loads((out / "report.json").read_text())
+    return out, status, report
+
+
+def test_reproduce_quick_writes_every_figure(quick):
+    out, status, report = quick
+    assert status == 0
+    for name in FIGURES:
+        path = out / name
+        assert path.is_file() and path.stat().st_size > 10_000, name
+        image = matplotlib.image.imread(path)
+        assert image.ndim == 3 and image.std() > 0.01, name  # not a blank canvas
+    assert sorted(Path(p).name for p in report["figures"]) == sorted(FIGURES)
+    assert len(list(out.glob("search_*_40x2.checkpoint.json"))) == 3  # reused by a rerun
+
+
+def test_reproduce_quick_report_rows_are_all_filled(quick):
+    out, _, report = quick
+    claims = report["claims"]
+    assert [c["key"] for c in claims] == list(PAPER)  # one row per claim, in order
+    for c in claims:
+        assert c["claim"] and c["source"] and c["paper"], c["key"]
+        assert c["ours"].strip(), c["key"]
+        assert isinstance(c["agree"], bool)
+        if not c["agree"]:
+            assert c["reason"].strip() and "\n" not in c["reason"], c["key"]
+    text = (out / "report.md").read_text()
+    assert text.count("\n| ") >= len(claims) + 6  # the claims and the parts tables
+    machine = report["machine"]
+    assert machine["drake"] in text and str(machine["cpu_count"]) in text
+    parts = report["parts"]
+    assert len(parts) == 6 and all(p["wall_time"] > 0 for p in parts)
+    for p in parts:
+        assert p["name"] in text
+    assert report["settings"] == {"quick": True, "samples": 40, "iterations": 2,
+                                  "workers": report["settings"]["workers"], "out": str(out)}
+
+
+def test_reproduce_quick_values_are_computed(quick):
+    claims = {c["key"]: c for c in quick[2]["claims"]}
+    assert claims["robot_dmin_distance"]["agree"] and "5.40 m" in claims["robot_dmin_distance"][
+        "ours"]
+    assert not claims["robot_dmin_squared"]["agree"]
+    assert "125.24 m^2" in claims["robot_dmin_squared"]["ours"]
+    assert claims["robot_yd_on_line"]["agree"] and not claims["robot_yd_left"]["agree"]
+    assert "(25.00, 25.13)" in claims["robot_yd_left"]["ours"]
+    assert not claims["robot_feasible_distance_bound"]["agree"]
+    assert "8.1 s" in claims["robot_feasible_distance_bound"]["ours"]
+    assert claims["fig4_authors"]["agree"] and "46.4, 106.2, 155.0, 218.8" in claims[
+        "fig4_authors"]["ours"]
+    assert not claims["fig4_library"]["agree"] and "38.1 s" in claims["fig4_library"]["ours"]
+    assert claims["acc_corollary1"]["agree"] and claims["acc_fig2_linear"]["agree"]
+    assert "40 samples" in claims["search_distance_nobound"]["ours"]
+
+
+def _json(path):
+    return json.loads(Path(path).read_text())
+
+
+def test_acc_on_a_small_file(tmp_path, capsys):
+    assert main(["acc", str(DATA / "acc.yaml"), "--out", str(tmp_path)]) == 0
+    done = _json(tmp_path / "acc_run.json")
+    assert done["config"]["class_k"] == "quadratic" and done["config"]["duration"] == 10.0
+    summary = done["summary"]
+    assert summary["feasible"] and summary["min_b"] >= 0.0 and summary["min_u_g"] >= -0.4
+    assert (tmp_path / "acc_run.png").stat().st_size > 10_000
+    assert "quadratic" in capsys.readouterr().out
+
+
+def test_robot_on_a_small_file_with_an_override(tmp_path, capsys):
+    assert main(["robot", str(DATA / "robot.yaml"), "--set", "v_init=2",
+                 "--out", str(tmp_path)]) == 0
+    done = _json(tmp_path / "robot_run.json")
+    assert done["config"]["barrier_form"] == "distance"
+    assert done["config"]["u2_lower_bound"] is False
+    assert done["summary"]["feasible"] is True
+    assert done["summary"]["b_at_t_a"] == pytest.approx(5.40, abs=1e-6)  # the paper's 5.4
+    assert (tmp_path / "robot_run.png").stat().st_size > 10_000
+    assert "5.4" in capsys.readouterr().out
+
+
+def test_explore_on_a_small_file(tmp_path, capsys):
+    assert main(["explore", str(DATA / "explore.yaml"), "--label", "authors60",
+                 "--out", str(tmp_path)]) == 0
+    done = _json(tmp_path / "explore_run.json")
+    assert done["summary"]["outcome"] == "timeout"  # 60 s: only the first destination
+    assert done["summary"]["num_reached"] == 1
+    assert done["summary"]["arrivals"].startswith("46.4")
+    assert (tmp_path / "fig4_authors60.png").stat().st_size > 10_000
+    assert "outcome: timeout" in capsys.readouterr().out
+
+
+def test_tune_on_a_small_file(tmp_path, capsys):
+    assert main(["tune", str(DATA / "tune.yaml"), "--serial", "--no-progress",
+                 "--out", str(tmp_path)]) == 0
+    done = _json(tmp_path / "tune.json")
+    assert done["samples"] == 4 and done["config"]["robot"]["duration"] == 12.0
+    assert done["best"]["feasible"] and done["best"]["b_at_t_a"] > 0.0
+    assert all(0.1 < p <= 0.6 for p in done["best_initial"]["theta"][:2])
+    assert "found (best)" in capsys.readouterr().out
+
+
+def test_check_on_a_small_file(tmp_path, capsys):
+    assert main(["check", str(DATA / "check.yaml"), "--out", str(tmp_path)]) == 0
+    done = _json(tmp_path / "check.json")
+    assert done["corollary1"]["holds"] and done["corollary1"]["f_min"] == pytest.approx(
+        2.0 * 0.5**2)  # L_f^2 b = 2 v^2 at v_min = 0.5
+    assert done["theorem5"]["holds"] is False
+    out = capsys.readouterr().out
+    assert "Corollary 1" in out and "HOLDS" in out
+
+
+def test_check_defaults_acc(capsys):
+    assert main(["check"]) == 0
+    assert "Corollary 1: 0 in U: yes; inf L_f^m b = 0" in capsys.readouterr().out
+
+
+BAD = {  # subcommand: [(file text, field the message must name)]
+    "acc": [("p: 0.5\nbraking: 0.3\n", "braking"), ("p: fast\n", "'p'"),
+            ("p: -0.5\n", "p=-0.5")],
+    "robot": [("p1: 0.5\nobstacle_size: 3\n", "obstacle_size"), ("start: 5\n", "'start'"),
+              ("p2: -1\n", "p2=-1")],
+    "explore": [("sensors: authors\n", "sensors"), ("duration: [1, 2]\n", "'duration'"),
+                ("q1: -2\n", "q1=-2")],
+    "tune": [("robot:\n  p3: 1\n", "robot.p3"), ("samples: many\n", "'samples'"),
+             ("robot:\n  p1: -0.1\n", "p1=-0.1")],
+    "check": [("barrier: robot\nsolver_name: ipopt\n", "solver_name"),
+              ("num_samples: 1.5\n", "'num_samples'"), ("acc:\n  p: -1\n", "p=-1")],
+}
+
+
+@pytest.mark.parametrize("command, text, field", [
+    (command, text, field) for command, cases in BAD.items() for text, field in cases])
+def test_bad_scenario_file_one_line_exit_2(command, text, field, tmp_path, capsys):
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    assert main([command, str(path)]) == 2
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1, captured.err
+    assert lines[0].startswith(f"hocbf-drake {command}: error: {path}:")
+    assert field in lines[0]
+    assert captured.out == ""  # nothing ran
+
+
+def test_bad_override_and_bad_option_exit_2(capsys):
+    assert main(["robot", "--set", "p1=-3"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--set p1=-3" in err[0] and "p1=-3" in err[0]
+    assert main(["robot", "--set", "nonsense=1"]) == 2
+    assert "unknown field 'nonsense'" in capsys.readouterr().err
+    assert main(["reproduce", "--workers", "0"]) == 2  # argparse
+    assert "--workers" in capsys.readouterr().err
+    assert main(["robot", str(DATA / "missing.yaml")]) == 2
+    assert "no such scenario file" in capsys.readouterr().err
+
+
+def _fields(command):
+    import dataclasses
+
+    from hocbf_drake.cli import _schemas
+
+    return [f.name for f in dataclasses.fields(_schemas()[command])]
+
+
+@pytest.mark.parametrize("command", ("reproduce", *SUBCOMMANDS))
+def test_help_explains_every_option_and_field(command, capsys):
+    assert main([command, "--help"]) == 0
+    text = capsys.readouterr().out
+    from hocbf_drake.cli import _parser
+
+    parser = _parser()
+    subparsers = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    sub = subparsers.choices[command]
+    for action in sub._actions:
+        for option in action.option_strings:
+            assert option in text
+        assert action.help, action  # every option is explained
+    if command != "reproduce":
+        for name in _fields(command):
+            assert f"\n  {name}:" in text, name  # its default, in the epilog
+
+
+@pytest.mark.parametrize("path", sorted(
+    (Path(__file__).resolve().parents[1] / "examples" / "scenarios").glob("*.yaml")),
+    ids=lambda p: p.name)
+def test_example_scenario_files_load(path):
+    from hocbf_drake.cli import _schemas
+    from hocbf_drake.config_files import load_config
+
+    command = path.name.split("_")[0].removesuffix(".yaml")
+    config = load_config(_schemas()[command], path)
+    assert type(config).__name__ == _schemas()[command].__name__
+
+
+def test_entry_point_exit_status():
+    exe = shutil.which("hocbf-drake", path=str(Path(sys.executable).parent))
+    command = [exe] if exe else [sys.executable, "-m", "hocbf_drake.cli"]
+    bad = subprocess.run([*command, "acc", "--set", "p=-1"], capture_output=True, text=True)
+    assert bad.returncode == 2
+    assert bad.stderr.strip() == ("hocbf-drake acc: error: --set p=-1: "
+                                  "AccConfig.p=-1.0 must be finite and > 0")
