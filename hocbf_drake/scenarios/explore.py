@@ -20,7 +20,7 @@ import numpy as np
 
 from hocbf_drake.diagrams.navigation import make_navigation_diagram
 from hocbf_drake.diagrams.robot import BARRIER_FORMS, HEADING_FORMS, SPEED_TARGETS
-from hocbf_drake.scenarios.robot import PAPER_OPTIMUM
+from hocbf_drake.scenarios.robot import PAPER_OPTIMUM, chain_parameters
 from hocbf_drake.simulation import simulate
 
 __all__ = ["FIG4_ROUTE", "FIG4_WORLD", "ExploreConfig", "ExploreResult", "ExploreScenario",
@@ -378,8 +378,7 @@ class _LiveExplore:
     def evaluate(self, theta, until=None):
         from hocbf_drake.parameterization import Evaluation, activation_objective
 
-        p1, p2, q1, q2 = (float(v) for v in theta)
-        k = [p1, q1, p2, q2]
+        k = chain_parameters(theta)
         controller = self.loop.controller
         for h in controller.hocbfs:
             if h.name.startswith("obstacle_"):

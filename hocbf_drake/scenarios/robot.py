@@ -114,9 +114,10 @@ def _parameters(config):
             "destination": list(config.destination)}
 
 
-def _class_k(theta):
+def chain_parameters(theta):
+    """(p1, p2, q1, q2) in the paper's order -> the chain's [p1, q1, p2, q2]."""
     p1, p2, q1, q2 = (float(v) for v in theta)
-    return [p1, q1, p2, q2]  # the chain's order: alpha_1 = (p1, q1), alpha_2 = (p2, q2)
+    return [p1, q1, p2, q2]  # alpha_1 = (p1, q1), alpha_2 = (p2, q2)
 
 
 def run(config=None, *, loop=None):
@@ -133,7 +134,7 @@ def run(config=None, *, loop=None):
     loop = loop or make_robot_diagram(config)
     result = simulate(loop, x0=config.x0, duration=config.duration, barrier="obstacle")
     J, t_a, b_a = activation_objective(result, loop.controller.hocbfs[0], _parameters(config),
-                                       _class_k(config.class_k_parameters))
+                                       chain_parameters(config.class_k_parameters))
     fields = {k: getattr(result, k) for k in result.__dataclass_fields__}
     return RobotResult(**fields, t_a=t_a, b_at_t_a=b_a, J=J)
 
@@ -169,7 +170,7 @@ class _LiveRobot:
         self.parameters = _parameters(config)
 
     def evaluate(self, theta, until=None):
-        k = _class_k(theta)
+        k = chain_parameters(theta)
         psi = self.obstacle.evaluate(self.config.x0, 0.0, self.parameters, k).psi
         if not np.all(psi >= 0.0):  # x(t0) outside C_1 ∩ C_2: not an admissible HOCBF
             return Evaluation(theta=tuple(theta), feasible=False, J=None, b_at_t_a=None,
