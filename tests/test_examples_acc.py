@@ -1,25 +1,16 @@
 """The ACC example script: figures written, table values as in the paper."""
 
-import importlib.util
-from pathlib import Path
 
 import matplotlib.image
 import pytest
 
-EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "acc.py"
-
-
-def _load_example():
-    spec = importlib.util.spec_from_file_location("examples_acc", EXAMPLE)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from tests.examples import load_example
 
 
 @pytest.fixture(scope="module")
 def example_output(tmp_path_factory):
     out = tmp_path_factory.mktemp("acc_figures")
-    module = _load_example()
+    module = load_example("acc")
     result = module.main(["--out", str(out)])
     return out, result
 

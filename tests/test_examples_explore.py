@@ -1,8 +1,6 @@
 """The unknown-environment example script: Fig. 4, the settings compared, a small study, Meshcat."""
 
-import importlib.util
 from dataclasses import replace
-from pathlib import Path
 
 import matplotlib.image
 import numpy as np
@@ -11,23 +9,16 @@ import pytest
 from hocbf_drake.casestudies import explore as casestudy
 from hocbf_drake.plotting import plot_exploration
 from hocbf_drake.scenarios.explore import FIG4_ROUTE, FIG4_WORLD, OUTCOMES, run
-
-EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "explore.py"
+from tests.examples import load_example
 
 AUTHORS_ARRIVALS = (46.4, 106.2, 155.0, 218.8)
 TIMETABLE_ARRIVALS = (45.6, 106.0, 154.8, 217.2)  # defaults + vd = 0.2 d + timetable
 
 
-def _load_example():
-    spec = importlib.util.spec_from_file_location("examples_explore", EXAMPLE)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
 
 @pytest.fixture(scope="module")
 def example():
-    return _load_example()
+    return load_example("explore")
 
 
 @pytest.fixture(scope="module")

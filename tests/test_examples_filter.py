@@ -1,20 +1,11 @@
 """The safety-filter examples (cart-pole, two-link arm): figures written, values as claimed."""
 
-import importlib.util
-from pathlib import Path
 
 import matplotlib.image
 import numpy as np
 import pytest
 
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
-
-
-def _load(name):
-    spec = importlib.util.spec_from_file_location(f"examples_{name}", EXAMPLES / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from tests.examples import load_example
 
 
 def _check_figure(path):
@@ -34,14 +25,14 @@ def _passes_nominal_where_safe(run):
 
 @pytest.fixture(scope="module")
 def cart_pole(tmp_path_factory):
-    module = _load("cart_pole")
+    module = load_example("cart_pole")
     out = tmp_path_factory.mktemp("cart_pole")
     return module, module.main(["--out", str(out)])
 
 
 @pytest.fixture(scope="module")
 def arm(tmp_path_factory):
-    module = _load("two_link_arm")
+    module = load_example("two_link_arm")
     out = tmp_path_factory.mktemp("two_link_arm")
     return module, module.main(["--out", str(out)])
 

@@ -1,7 +1,5 @@
 """The robot case study (hocbf_drake.casestudies.robot) and its example script."""
 
-import importlib.util
-from pathlib import Path
 
 import matplotlib.image
 import numpy as np
@@ -10,22 +8,16 @@ import pytest
 from hocbf_drake.casestudies import robot as casestudy
 from hocbf_drake.plotting import RobotPath, plot_robot_paths
 from hocbf_drake.scenarios.robot import PAPER_OPTIMUM
+from tests.examples import load_example
 
-EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "robot.py"
 FIGURES = ("fig3a_parameters.png", "fig3b_approach_angles.png", "fig3c_initial_speeds.png",
            "fig3d_obstacle_sizes.png")
 
 
-def _load_example():
-    spec = importlib.util.spec_from_file_location("examples_robot", EXAMPLE)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
 
 @pytest.fixture(scope="module")
 def example():
-    return _load_example()
+    return load_example("robot")
 
 
 @pytest.fixture(scope="module")
