@@ -316,7 +316,8 @@ class HocbfClfController(LeafSystem):
         if not np.isfinite(flags).all():  # cannot tell whether a row applies: no QP
             h[:] = np.nan
         off = ix.switchable[~(flags > 0.5)]  # rows switched off (eq. 18 idle)
-        if not np.isfinite(psi[~np.isin(ix.psi_owner, off)]).all():
+        psi_off = np.isin(ix.psi_owner, off)
+        if not np.isfinite(psi[~psi_off]).all():
             h[:] = np.nan  # a row in use has a non-finite psi (a class-K jet can hide it)
         mu = None
         if self._intersample is not None:  # a . u + c >= mu_k: safe between samples
@@ -331,7 +332,7 @@ class HocbfClfController(LeafSystem):
         if off.size:
             G[off] = 0.0
             h[off] = -np.inf
-            psi[np.isin(ix.psi_owner, off)] = np.nan
+            psi[psi_off] = np.nan
         diag = np.zeros(self.layout.size)
         diag[self.layout.time] = t
         diag[self.layout.psi_indices] = psi
