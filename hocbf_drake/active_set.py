@@ -93,6 +93,7 @@ class ActiveSetQp:
         self._bounds = [(int(c), float(sign), float(value)) for c, sign, value in bounds]
         off_diagonal = Q_inv - np.diag(np.diag(Q_inv))
         self._diagonal = not off_diagonal.any()
+        self._Q = Q.tolist()
         self._q_inv = Q_inv.tolist()
         self._q_diag = np.diag(Q_inv).tolist()
         self._primal_tol = float(primal_tolerance)
@@ -137,12 +138,10 @@ class ActiveSetQp:
             or None if no certified point was reached.
         """
         nv = self._nv
-        S = [i for i in start if i >= nv or h[i] > -inf]
-        if S != sorted(set(S)):
-            S = sorted(set(S))
+        S = sorted({i for i in start if i >= nv or h[i] > -inf})
         steps = self._steps
         added = None  # (the row just added, the set before it, that set's step output)
-        opposite = dict(self._opposite)
+        opposite, swapped = self._opposite, set()  # swapped: bounds that brought theirs in
         for count in range(1, self._max_steps + 1):
             key = tuple(S)
             step = steps.get(key)
@@ -175,12 +174,13 @@ class ActiveSetQp:
                 S = self._exchange(G, i, before, last[2])
                 if S is None:
                     return None
-            elif code == 2 and S[out[1]] in opposite and opposite[S[out[1]]] not in S:
+            elif code == 2 and (j := S[out[1]]) in opposite and j not in swapped \
+                    and opposite[j] not in S:
                 # a bound let go: the control most often runs to its other bound (a
                 # turn rate from -max to +max), so that bound comes in, once per bound
-                j = S[out[1]]
                 del S[out[1]]
-                insort(S, opposite.pop(j))
+                swapped.add(j)
+                insort(S, opposite[j])
             elif code in (1, 2):  # a dependent row, or the most negative multiplier
                 del S[out[1]]
             else:
@@ -248,6 +248,16 @@ class ActiveSetQp:
         return list(self._bound_rows[i - self._nv])
 
     def _generate(self, S):
+        """The step of S, with its bound rows eliminated: they fix their variables.
+
+        With B the bound rows of S (z_c = sign_c value_c) and R its given
+        rows over the free variables F, the step is the KKT system of R on
+        F alone: y_F = z0_F + Q_FF^-1 Q_FB (z0_B - z_B) (the unconstrained
+        optimum over F), lam_R = (G_RF Q_FF^-1 G_RF^T)^-1 (h_R - G_RB z_B -
+        G_RF y_F) by Cholesky, z_F = y_F + Q_FF^-1 G_RF^T lam_R; then each
+        bound's multiplier from stationarity, lam_c = sign_c ((Q (z -
+        z0))_c - (G_R^T lam_R)_c). Q_FF^-1 and z_B are constants of S.
+        """
         n, nv = self._n, self._nv
         code = _Code()
         G_names = [f"g{j}" for j in range(nv * n)]
@@ -259,47 +269,68 @@ class ActiveSetQp:
             lines.append(f"    {', '.join(h_names)}, = h")
         y = [f"y{c}" for c in range(n)]
         lines.append(f"    {', '.join(y)}, = z0")
-        rows = [self._row(i, G_names) for i in S]
-        k = len(S)
-        P = []
-        for g in rows:  # Q^-1 g
-            if self._diagonal:
-                P.append([code.let(_mul(self._q_diag[c], g[c])) for c in range(n)])
-            else:
-                P.append([code.let(_sum([_mul(self._q_inv[c][j], g[j]) for j in range(n)]))
-                          for c in range(n)])
+        name = "step_" + "_".join(map(str, S))
+        R = [i for i in S if i < nv]
+        fixed = {}  # column -> its value, from the bound rows of S (after R in S)
+        for a, i in enumerate(S[len(R):], start=len(R)):
+            c, sign, value = self._bounds[i - nv]
+            if c in fixed:  # both bounds of one variable: the second depends on the first
+                return self._compiled(name, [*lines, f"    return (1, {a})"])
+            fixed[c] = sign * value
+        free = [c for c in range(n) if c not in fixed]
+        Q = np.array(self._Q)
+        Q_ff_inv = np.linalg.inv(Q[np.ix_(free, free)]).tolist() if free else []
+        coupling = (np.linalg.inv(Q[np.ix_(free, free)]) @ Q[np.ix_(free, sorted(fixed))]
+                    if free and fixed else np.zeros((len(free), len(fixed))))
+        # y_F: the unconstrained optimum over F with z_B fixed
+        yF = [code.let(_sum([y[c]] + [_mul(float(coupling[f][b]), _sum([y[cb], -fixed[cb]]))
+                                      for b, cb in enumerate(sorted(fixed))]))
+              for f, c in enumerate(free)]
+        rows = [self._row(i, G_names) for i in R]
+        k = len(R)
+        P = [[code.let(_sum([_mul(Q_ff_inv[f][j], g[free[j]]) for j in range(len(free))]))
+              for f in range(len(free))] for g in rows]  # Q_FF^-1 g_F
         L = [[None] * k for _ in range(k)]
         ptol, dtol = self._primal_tol, self._dual_tol
         for a in range(k):
             for b in range(a):
-                m_ab = _sum([_mul(rows[a][c], P[b][c]) for c in range(n)])
+                m_ab = _sum([_mul(rows[a][c], P[b][f]) for f, c in enumerate(free)])
                 s = _sum([m_ab] + [_neg(_mul(L[a][j], L[b][j])) for j in range(b)])
                 L[a][b] = code.let(_div(s, L[b][b]))
-            m_aa = code.let(_sum([_mul(rows[a][c], P[a][c]) for c in range(n)]))
+            m_aa = code.let(_sum([_mul(rows[a][c], P[a][f]) for f, c in enumerate(free)]))
             d = code.let(_sum([m_aa] + [_neg(_mul(L[a][j], L[a][j])) for j in range(a)]))
             lines.append(f"    if not {_text(d)} > 1e-12 * {_text(m_aa)}:")
             lines.append(f"        return (1, {a})")
             L[a][a] = code.let(f"{_text(d)} ** 0.5")
         w = []
-        for a, i in enumerate(S):
-            h_i = h_names[i] if i < nv else self._bound_h[i - nv]
-            rhs = _sum([h_i] + [_neg(_mul(rows[a][c], y[c])) for c in range(n)])
+        for a, i in enumerate(R):
+            rhs = _sum([h_names[i]]
+                       + [_neg(_mul(rows[a][c], fixed[c])) for c in fixed]
+                       + [_neg(_mul(rows[a][c], yF[f])) for f, c in enumerate(free)])
             s = _sum([rhs] + [_neg(_mul(L[a][j], w[j])) for j in range(a)])
             w.append(code.let(_div(s, L[a][a])))
         lam = [None] * k
         for a in range(k - 1, -1, -1):
             s = _sum([w[a]] + [_neg(_mul(L[j][a], lam[j])) for j in range(a + 1, k)])
             lam[a] = code.let(_div(s, L[a][a]))
+        z = [None] * n
+        for f, c in enumerate(free):
+            z[c] = code.let(_sum([yF[f]] + [_mul(lam[a], P[a][f]) for a in range(k)]))
+        for c, value in fixed.items():
+            z[c] = value
+        for i in S[k:]:  # each bound's multiplier, from stationarity
+            c, sign, _ = self._bounds[i - nv]
+            moved = _sum([_mul(float(Q[c, j]), _sum([z[j], _neg(y[j])])) for j in range(n)])
+            pushed = _sum([moved] + [_neg(_mul(lam[a], rows[a][c])) for a in range(k)])
+            lam.append(code.let(_mul(sign, pushed)))
         lam_text = [_text(v) for v in lam]
-        if k == 1:
+        if len(lam) == 1:
             lines.append(f"    if {lam_text[0]} < {-dtol!r}:")
             lines.append("        return (2, 0)")
-        elif k > 1:
+        elif lam:
             lines.append(f"    _m = min({', '.join(lam_text)})")
             lines.append(f"    if _m < {-dtol!r}:")
             lines.append(f"        return (2, [{', '.join(lam_text)}].index(_m))")
-        z = [code.let(_sum([y[c]] + [_mul(lam[a], P[a][c]) for a in range(k)]))
-             for c in range(n)]
         residual = []
         for i in range(nv + len(self._bounds)):
             g = self._row(i, G_names)
@@ -307,7 +338,7 @@ class ActiveSetQp:
             residual.append(code.let(_sum([_mul(g[c], z[c]) for c in range(n)] + [_neg(h_i)])))
         r_text = [_text(v) for v in residual]
         lines.append(f"    _r = [{', '.join(r_text)}]")
-        for i in S:
+        for i in R:  # the bound rows of S hold exactly: their variables are fixed
             lines.append(f"    if {r_text[i]} > {ptol!r} or {r_text[i]} < {-ptol!r}:")
             lines.append("        return (4,)")
         clipped = ", ".join(f"max({t}, 0.0)" for t in lam_text)
@@ -320,7 +351,10 @@ class ActiveSetQp:
             lines.append(f"        return (3, {others!r}[_o.index(_w)], [{', '.join(lam_text)}],"
                          f" _w, {z_text}, [{clipped}], _r)")
         lines.append(f"    return (0, {z_text}, [{clipped}], _r)")
-        name = "step_" + "_".join(map(str, S))
+        return self._compiled(name, lines)
+
+    @staticmethod
+    def _compiled(name, lines):
         source = "\n".join([f"def {name}(G, h, z0):", *lines])
         namespace = {}
         exec(compile(source, f"<hocbf_drake:active_set:{name}>", "exec"), namespace)
@@ -393,7 +427,7 @@ class _Code:
 
     def let(self, value):
         """A name for value (constants stay constants)."""
-        if isinstance(value, float):
+        if isinstance(value, float) or value.isidentifier():
             return value
         name = f"t{self._count}"
         self._count += 1

@@ -134,11 +134,15 @@ class _Writer:
         if key in self._seen:
             return self._seen[key]
         _, args = e.Unapply()
-        if kind == ExpressionKind.Add:
-            terms = [self.expression(a) for a in args[1:]]
-            if float(args[0]) != 0.0:
-                terms.insert(0, repr(float(args[0])))
-            return self._emit(key, " + ".join(terms))
+        if kind == ExpressionKind.Add:  # c + t1 + t2 ..., a negative term subtracted inline
+            source = repr(float(args[0])) if float(args[0]) != 0.0 else ""
+            for a in args[1:]:
+                negated = self._negated(a)
+                if negated is not None:
+                    source += f" - {negated}" if source else f"-{negated}"
+                else:
+                    source += f" + {self.expression(a)}" if source else self.expression(a)
+            return self._emit(key, source)
         if kind == ExpressionKind.Mul:
             factors = " * ".join(self.expression(a) for a in args[1:])
             constant = float(args[0])
@@ -170,6 +174,17 @@ class _Writer:
             a, b = (self.expression(x) for x in args[1:])
             return self._emit(key, f"({a} if {cond} else {b})")
         raise ValueError(f"cannot compile the expression {e} (kind {kind})")
+
+    def _negated(self, e):
+        """`-e` as source if e is a product with a negative constant (else None)."""
+        if e.get_kind() != ExpressionKind.Mul:
+            return None
+        _, args = e.Unapply()
+        constant = float(args[0])
+        if not constant < 0.0:
+            return None
+        factors = " * ".join(self.expression(a) for a in args[1:])
+        return factors if constant == -1.0 else f"{-constant!r} * {factors}"
 
     def formula(self, f):
         kind = f.get_kind()

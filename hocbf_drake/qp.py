@@ -33,8 +33,8 @@ sqrt(tolerance) where a row is active with a zero multiplier (a robot at its
 speed limit, say); polishing makes them exact.
 """
 
-from dataclasses import dataclass
 from enum import IntEnum
+from math import inf, isfinite, nan
 from operator import itemgetter
 
 import numpy as np
@@ -48,7 +48,7 @@ from pydrake.solvers import (
 
 from hocbf_drake.active_set import ActiveSetQp
 
-__all__ = ["QpResult", "QpSolver", "QpStatus", "HocbfClfQp", "unit_rows"]
+__all__ = ["HocbfClfQp", "QpResult", "QpSolver", "QpStatus", "unit_rows"]
 
 # A bound beyond this on a row the solver would see cannot be solved in double
 # precision (and Clarabel and OSQP print errors on it): NON_FINITE instead.
@@ -78,33 +78,74 @@ class QpSolver(IntEnum):
         return "" if self is QpSolver.NONE else self.name.lower()
 
 
-@dataclass(frozen=True)
 class QpResult:
     """The answer to one QP.
 
+    `z` and `residual` are what the solve computed, lists of floats (the
+    controller's hot path reads them as they are); the array attributes are
+    made from them at each access.
+
     Attributes:
-        u: the control (NaN-free; zeros when status is not SOLVED).
-        slacks: one slack per CLF.
+        z: the answer (u, delta), q + nc floats (zeros when not SOLVED).
+        residual: `G z - h` of every HOCBF and CLF row of `problem()`, then
+            of every bound row (+inf for a row switched off; NaN when not SOLVED).
         status: a QpStatus.
-        active: one flag per HOCBF row, True where the row holds with equality.
-        margins: per HOCBF row, `(a . u + c) / |a|` at the answer (NaN if none).
-        polished: True if the answer is the exact KKT point of its active set.
         solver: whose answer was taken: "active_set" (the exact warm-started
             step, certified by KKT before any solver call), "clarabel",
             "osqp", or "" if none (see QpSolver).
-        violation: the largest violation of a (unit-norm) row or bound by the answer.
+        polished: True if the answer is the exact KKT point of its active set.
         reason: why no answer, when status is not SOLVED ("" otherwise).
+        u: the control, an array (zeros when status is not SOLVED).
+        slacks: one slack per CLF.
+        margins: per HOCBF row, `(a . u + c) / |a|` at the answer (NaN if none).
+        active: one flag per HOCBF row, True where the row holds with
+            equality (`margins <= active_tolerance`).
+        active_tolerance: 1e-9 for a polished answer, the QP's
+            `active_tolerance` for a solver's answer taken as it is.
+        violation: the largest violation of a (unit-norm) row or bound by
+            the answer (inf when not SOLVED).
     """
 
-    u: np.ndarray
-    slacks: np.ndarray
-    status: QpStatus
-    active: np.ndarray
-    margins: np.ndarray
-    solver: str
-    violation: float
-    polished: bool = False
-    reason: str = ""
+    __slots__ = (
+        "active_tolerance",
+        "num_barriers",
+        "num_controls",
+        "polished",
+        "reason",
+        "residual",
+        "solver",
+        "status",
+        "z",
+    )
+
+    def __init__(self, *, z, residual, status, solver, polished, reason, num_controls,
+                 num_barriers, active_tolerance):
+        self.z, self.residual, self.status = z, residual, status
+        self.solver, self.polished, self.reason = solver, polished, reason
+        self.num_controls, self.num_barriers = num_controls, num_barriers
+        self.active_tolerance = active_tolerance
+
+    @property
+    def u(self):
+        return np.array(self.z[:self.num_controls], dtype=float)
+
+    @property
+    def slacks(self):
+        return np.array(self.z[self.num_controls:], dtype=float)
+
+    @property
+    def margins(self):
+        return np.array(self.residual[:self.num_barriers], dtype=float)
+
+    @property
+    def active(self):
+        return self.margins <= self.active_tolerance
+
+    @property
+    def violation(self):
+        if self.status != QpStatus.SOLVED:
+            return np.inf
+        return max(0.0, -min(self.residual, default=0.0))
 
 
 def _clarabel():
@@ -220,6 +261,8 @@ class HocbfClfQp:
         self._z0 = [0.0] * n
         self._nominal = False  # True while b holds a nominal control's term
         self._warm = []
+        self._given = ([], [])  # the last rows and bounds, flat lists (solve_flat)
+        self._arrays_stale = False  # True when G and h lag behind the last rows
         self._stale = False  # True when the program lags behind the last rows
 
     @property
@@ -243,6 +286,7 @@ class HocbfClfQp:
             as solved; a row switched off has h = -inf. The constant of the
             cost is dropped.
         """
+        self._sync_arrays()
         return self._Q.copy(), self._b.copy(), self._G.copy(), self._h.copy()
 
     @property
@@ -279,22 +323,28 @@ class HocbfClfQp:
     def solve_rows(self, rows, bounds, u_nominal=None):
         """Solves the QP for rows already scaled: `rows @ z >= bounds`.
 
-        The fast path of `solve`, for callers (the controller) that compute
-        the unit-norm rows themselves: rows is (nb + nc) x (q + nc), HOCBF
-        rows first, then CLF rows, z = (u, delta). A bound of -inf switches
-        a row off (its row must then be finite, e.g. zeros).
+        For callers that compute the unit-norm rows themselves: rows is
+        (nb + nc) x (q + nc), HOCBF rows first, then CLF rows, z = (u,
+        delta). A bound of -inf switches a row off (its row must then be
+        finite, e.g. zeros).
         """
-        q, nr = self._q, self._rows
-        G, h = self._G, self._h
-        G[:nr] = rows
-        h[:nr] = bounds
-        self._stale = True
-        G_list, h_list = np.ravel(rows).tolist(), np.ravel(bounds).tolist()
+        return self.solve_flat(np.ravel(rows).tolist(), np.ravel(bounds).tolist(), u_nominal)
+
+    def solve_flat(self, rows, bounds, u_nominal=None):
+        """`solve_rows` with the rows (row-major) and bounds as flat sequences of floats.
+
+        The controller's hot path: the exact step reads them as they are, and
+        the arrays of `problem()` and the program are written only when a
+        solver or a reader needs them.
+        """
+        q = self._q
+        self._given = (rows, bounds)
+        self._arrays_stale = self._stale = True
         # A finite sum has finite terms; a sum of h below +inf has no +inf or NaN term
         # (-inf switches a row off). Otherwise the exact check decides (an overflow).
-        total = sum(G_list)
-        if not (total - total == 0.0 and sum(h_list) < np.inf) and not (
-                np.isfinite(G[:nr]).all() and (h[:nr] < np.inf).all()):  # NaN fails too
+        total = sum(rows)
+        if not (total - total == 0.0 and sum(bounds) < inf) and not (
+                all(map(isfinite, rows)) and all(b < inf for b in bounds)):  # NaN fails too
             return self._failed(QpStatus.NON_FINITE, "a row is not finite")
         if u_nominal is not None:
             u_nominal = np.asarray(u_nominal, dtype=float).reshape(q)
@@ -308,16 +358,25 @@ class HocbfClfQp:
             self._z0 = [0.0] * len(self._z0)
             self._nominal = False
         if self._exact is not None:
-            exact = self._general if any(self._zeros(G_list)) else self._exact
-            certificate = exact.solve(G_list, h_list, self._z0, self._warm)
+            exact = self._general if any(self._zeros(rows)) else self._exact
+            certificate = exact.solve(rows, bounds, self._z0, self._warm)
             if certificate is not None:
                 self._warm = certificate.active
                 return self._certified(certificate, "active_set")
         return self._solve_with_solvers()
 
+    def _sync_arrays(self):
+        """Writes the last rows and bounds into G and h."""
+        if self._arrays_stale:
+            nr = self._rows
+            rows, bounds = self._given
+            self._G[:nr] = np.reshape(rows, (nr, self._G.shape[1]))
+            self._h[:nr] = bounds
+            self._arrays_stale = False
+
     def _solve_with_solvers(self):
-        G, h = self._G, self._h
         lower = self._write_program()
+        G, h = self._G, self._h
         proof = self._single_row_conflict()
         if proof is not None:
             return self._failed(QpStatus.INFEASIBLE, proof)
@@ -352,6 +411,7 @@ class HocbfClfQp:
     def _write_program(self):
         """Writes the last rows and cost into the program; returns the rows' lower bounds."""
         nr = self._rows
+        self._sync_arrays()
         lower = self._presolve(self._G, self._h)
         self._cost.UpdateCoefficients(self._Q, self._b)
         if self._constraint is not None:
@@ -415,6 +475,7 @@ class HocbfClfQp:
         from scipy.optimize import linprog
 
         q, nb, nr = self._q, self._nb, self._rows
+        self._sync_arrays()
         G, h = self._G, self._h
         take = [i for i in range(G.shape[0]) if (i < nb or i >= nr) and np.isfinite(h[i])]
         if not take:
@@ -435,20 +496,15 @@ class HocbfClfQp:
 
     def _certified(self, certificate, name):
         """The QpResult of a KKT-certified point."""
-        nb, q = self._nb, self._q
-        z, residual = np.array(certificate.z), certificate.residual
-        margins = np.array(residual[:nb])
-        return _result(u=z[:q], slacks=z[q:], status=QpStatus.SOLVED,
-                       active=margins <= 1e-9, margins=margins, solver=name,
-                       violation=max(0.0, -min(residual)), polished=True, reason="")
+        return QpResult(z=certificate.z, residual=certificate.residual, status=QpStatus.SOLVED,
+                        solver=name, polished=True, reason="", num_controls=self._q,
+                        num_barriers=self._nb, active_tolerance=1e-9)
 
     def _answer(self, z, residual, name):
         """The QpResult of a solver's checked answer that polishing did not certify."""
-        margins = residual[:self._nb]
-        return QpResult(u=z[:self._q].copy(), slacks=z[self._q:].copy(),
-                        status=QpStatus.SOLVED, active=margins <= self._active_tol,
-                        margins=margins, solver=name,
-                        violation=max(0.0, -residual.min(initial=0.0)), polished=False)
+        return QpResult(z=z.tolist(), residual=residual.tolist(), status=QpStatus.SOLVED,
+                        solver=name, polished=False, reason="", num_controls=self._q,
+                        num_barriers=self._nb, active_tolerance=self._active_tol)
 
     def _polish(self, residual):
         """The exact optimum by active-set steps from the rows near equality, or None.
@@ -462,15 +518,14 @@ class HocbfClfQp:
         """
         if np.isnan(residual).any():
             return None
-        nr = self._rows
         start = np.flatnonzero(residual <= 1e-4).tolist()
-        return self._general.solve(self._G[:nr].ravel().tolist(), self._h[:nr].tolist(),
-                                   self._z0, start)
+        rows, bounds = self._given
+        return self._general.solve(rows, bounds, self._z0, start)
 
     def _failed(self, status, reason):
-        return QpResult(u=np.zeros(self._q), slacks=np.zeros(self._nc), status=status,
-                        active=np.zeros(self._nb, dtype=bool), margins=np.full(self._nb, np.nan),
-                        solver="", violation=np.inf, reason=reason)
+        return QpResult(z=[0.0] * (self._q + self._nc), residual=[nan] * self._G.shape[0],
+                        status=status, solver="", polished=False, reason=reason,
+                        num_controls=self._q, num_barriers=self._nb, active_tolerance=0.0)
 
     def margins_within_bounds(self, barrier_a, barrier_c):
         """For each HOCBF row, `max over the control box of a . u + c`.
@@ -482,13 +537,6 @@ class HocbfClfQp:
             best = np.where(a > 0, a * self._u_max, a * self._u_min)
         best[a == 0] = 0.0
         return np.asarray(barrier_c, dtype=float) + best.sum(axis=1)
-
-
-def _result(**fields):
-    """A QpResult from all its fields, without the frozen dataclass's per-field setattr."""
-    result = object.__new__(QpResult)
-    result.__dict__.update(fields)
-    return result
 
 
 def unit_rows(barrier_a, barrier_c, clf_a, clf_c):

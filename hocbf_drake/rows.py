@@ -12,7 +12,7 @@ parameters)` as a `RowValues`; the controller does not care how:
   model): the plant's own mass matrix, forces and kinematics at x.
 """
 
-from dataclasses import dataclass, field
+import math
 
 import numpy as np
 from pydrake.symbolic import Variable
@@ -21,12 +21,35 @@ from hocbf_drake.compile import FunctionBuilder, as_expression
 
 __all__ = ["RowValues", "SymbolicRows"]
 
-_NO_EXTRA = np.zeros(0)  # symbolic rows add no extra diagnostics
+class RowLayout:
+    """Where each quantity sits in the flat `values` of a RowValues: one slice each.
+
+    In this order: the unit-norm rows G ((nb + nc) x (q + nc), row-major),
+    their bounds h, every psi, the enabled values, barrier_a (nb x q,
+    row-major), barrier_c, the extra values.
+    """
+
+    _BLOCKS = ("rows", "bounds", "psi", "enabled", "barrier_a", "barrier_c", "extra")
+
+    def __init__(self, *, num_barriers, num_clfs, num_controls, num_psi, num_enabled,
+                 num_extra=0):
+        nb, nc, q = int(num_barriers), int(num_clfs), int(num_controls)
+        self.shape = (nb + nc, q + nc)
+        self.a_shape = (nb, q)
+        sizes = ((nb + nc) * (q + nc), nb + nc, num_psi, num_enabled, nb * q, nb, num_extra)
+        start = 0
+        for name, size in zip(self._BLOCKS, sizes):
+            setattr(self, name, slice(start, start + int(size)))
+            start += int(size)
+        self.size = start
 
 
-@dataclass
 class RowValues:
     """Every row of the QP at one state, and the chains behind them.
+
+    `values` holds them all, one flat sequence of floats in the blocks of
+    `layout` (a RowLayout): the controller's hot path reads those slices as
+    they are. The attributes below are arrays made from them at each access.
 
     Attributes:
         G: the unit-norm QP rows, (nb + nc) x (q + nc) over z = (u, delta):
@@ -41,13 +64,48 @@ class RowValues:
         extra: the source's extra diagnostics values (`extra_names`).
     """
 
-    G: np.ndarray
-    h: np.ndarray
-    psi: np.ndarray
-    enabled: np.ndarray
-    barrier_a: np.ndarray
-    barrier_c: np.ndarray
-    extra: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    __slots__ = ("layout", "values")
+
+    def __init__(self, values, layout):
+        self.values = values
+        self.layout = layout
+
+    @classmethod
+    def from_arrays(cls, layout, *, G, h, psi, enabled, barrier_a, barrier_c, extra=()):
+        """The RowValues of these arrays (in the blocks of layout)."""
+        return cls([v for block in (G, h, psi, enabled, barrier_a, barrier_c, extra)
+                    for v in np.ravel(block).tolist()], layout)
+
+    def _array(self, block):
+        return np.array(self.values[getattr(self.layout, block)], dtype=float)
+
+    @property
+    def G(self):
+        return self._array("rows").reshape(self.layout.shape)
+
+    @property
+    def h(self):
+        return self._array("bounds")
+
+    @property
+    def psi(self):
+        return self._array("psi")
+
+    @property
+    def enabled(self):
+        return self._array("enabled")
+
+    @property
+    def barrier_a(self):
+        return self._array("barrier_a").reshape(self.layout.a_shape)
+
+    @property
+    def barrier_c(self):
+        return self._array("barrier_c")
+
+    @property
+    def extra(self):
+        return self._array("extra")
 
 
 class SymbolicRows:
@@ -69,62 +127,33 @@ class SymbolicRows:
 
     def __init__(self, model, hocbfs, clfs):
         self._model = model
-        self._nb, self._q = len(hocbfs), model.num_controls
-        self._function, self._index = _compile_rows(model, hocbfs, clfs)
-        self.psi_owner = self._index.psi_owner
-        self.switchable = self._index.switchable
+        self._function, self.layout, self.psi_owner, self.switchable = _compile_rows(
+            model, hocbfs, clfs)
 
     def __call__(self, x, t, theta, k, inputs=None):
-        ix = self._index
         try:
-            values = np.array(self._function(
-                x.tolist(), [t] if self._model.time is not None else [], theta.tolist(),
-                k.tolist()))
+            values = self._function(x.tolist(), [t] if self._model.time is not None else [],
+                                    theta.tolist(), k.tolist())
         except (OverflowError, ZeroDivisionError):  # a huge input: no finite row
-            values = np.full(ix.size, np.nan)
-        # Each quantity is one contiguous block of the output (see _compile_rows): slices.
-        rows, bounds, psi, enabled, barrier_a, barrier_c = ix.blocks
-        return RowValues(G=values[rows].reshape(ix.rows.shape), h=values[bounds],
-                         psi=values[psi], enabled=values[enabled],
-                         barrier_a=values[barrier_a].reshape(self._nb, self._q),
-                         barrier_c=values[barrier_c], extra=_NO_EXTRA)
-
-
-@dataclass(frozen=True)
-class _RowIndex:
-    """Where each quantity sits in the output of the compiled rows."""
-
-    psi: np.ndarray  # every HOCBF's psi_0..psi_{m-1}, barrier after barrier
-    psi_owner: np.ndarray  # the barrier each psi belongs to
-    barrier_c: np.ndarray  # c of each HOCBF row, as derived
-    barrier_a: np.ndarray  # a of each HOCBF row (nb x q, flat)
-    rows: np.ndarray  # the unit-norm QP rows G, (nb + nc) x (q + nc)
-    bounds: np.ndarray  # their right-hand sides h
-    switchable: np.ndarray  # the HOCBFs with an `enabled` expression
-    enabled: np.ndarray  # its value for each of them
-    size: int = 0  # the number of values the compiled function returns
-    blocks: tuple = ()  # rows, bounds, psi, enabled, barrier_a, barrier_c as slices
+            values = (np.nan,) * self.layout.size
+        return RowValues(values, self.layout)
 
 
 def _compile_rows(model, hocbfs, clfs):
-    """One compiled function for every row (shared subexpressions); its index.
+    """One compiled function for every row (shared subexpressions), its RowLayout,
+    the owner of each psi and the switchable HOCBFs.
 
     Besides psi, a and c, it writes the rows as the QP takes them, scaled to
     unit norm in u (HOCBF: `(a u + c) / |a| >= 0`; CLF: `(delta - a u - c) / n
-    >= 0`, n = sqrt(|a|^2 + 1)), in plain float arithmetic.
+    >= 0`, n = sqrt(|a|^2 + 1)), in plain float arithmetic, and returns every
+    value in the blocks of the layout.
     """
     nc = len(clfs)
     num_class_k = sum(h.class_k_defaults.size for h in hocbfs)
     k_vars = [Variable(f"k{i}") for i in range(num_class_k)]
     builder = FunctionBuilder("rows", [*model.argument_groups(), k_vars])
     k_names = builder.compute([as_expression(v) for v in k_vars])
-    names = []
-    psi, owner, bc, ba, rows, bounds, switchable, enabled = ([] for _ in range(8))
-
-    def put(values):
-        names.extend(values)
-        return list(range(len(names) - len(values), len(names)))
-
+    rows, bounds, psi, owner, enabled, switchable, ba, bc = ([] for _ in range(8))
     offset = 0
     for i, h in enumerate(hocbfs):
         size = h.class_k_defaults.size
@@ -132,37 +161,50 @@ def _compile_rows(model, hocbfs, clfs):
         offset += size
         m = h.relative_degree
         c, a = out[m], out[m + 1:]
-        psi += put(out[:m])
+        psi += out[:m]
         owner += [i] * m
-        bc += put([c])
-        ba += put(a)
-        norm = builder.line(f"({' + '.join(f'{x} * {x}' for x in a)}) ** 0.5 or 1.0")
-        rows.append(put([builder.line(f"{x} / {norm}") for x in a] + ["0.0"] * nc))
-        bounds += put([builder.line(f"-{c} / {norm}")])
+        bc.append(c)
+        ba += a
+        norm, entries = _unit(builder, a, clf=False)
+        rows += entries + ["0.0"] * nc
+        bounds.append(builder.line(f"-{c}" if norm == "1.0" else f"-{c} / {norm}"))
         if h.enabled is not None:
             switchable.append(i)
-            enabled += put(builder.compute([h.enabled]))
+            enabled += builder.compute([h.enabled])
     for j, clf in enumerate(clfs):
         _, c, *a = clf.emit_row(builder)  # V, c, a...
-        norm = builder.line(f"({' + '.join(f'{x} * {x}' for x in a)} + 1.0) ** 0.5")
+        norm, entries = _unit(builder, a, clf=True)
         slack = ["0.0"] * nc
         slack[j] = builder.line(f"1.0 / {norm}")
-        rows.append(put([builder.line(f"-{x} / {norm}") for x in a] + slack))
-        bounds += put([builder.line(f"{c} / {norm}")])
-    # The output in blocks, so each quantity is one slice: rows, bounds, psi, enabled,
-    # barrier_a, barrier_c.
-    groups = [np.array(rows, dtype=int).reshape(-1), bounds, psi, enabled, ba, bc]
-    order = [i for g in groups for i in g]
-    blocks, start, renumber = [], 0, {}
-    for g in groups:
-        blocks.append(slice(start, start + len(g)))
-        start += len(g)
-    renumber = {old: new for new, old in enumerate(order)}
-    shape = (len(rows), len(rows[0]) if rows else 0)
-    new_rows = np.array([renumber[i] for i in groups[0]], dtype=int).reshape(shape)
-    psi, bc, ba, bounds, enabled = ([renumber[i] for i in v] for v in (psi, bc, ba, bounds,
-                                                                        enabled))
-    index = _RowIndex(*(np.array(v, dtype=int) for v in (
-        psi, owner, bc, ba, new_rows, bounds, switchable, enabled)), size=len(order),
-        blocks=tuple(blocks))
-    return builder.build([names[i] for i in order]), index
+        rows += entries + slack
+        bounds.append(builder.line(f"{c} / {norm}"))
+    layout = RowLayout(num_barriers=len(hocbfs), num_clfs=nc, num_controls=model.num_controls,
+                       num_psi=len(psi), num_enabled=len(enabled))
+    function = builder.build(rows + bounds + psi + enabled + ba + bc)
+    return function, layout, np.array(owner, dtype=int), np.array(switchable, dtype=int)
+
+
+
+def _unit(builder, a, *, clf):
+    """The norm of a row's u part a and its entries scaled by it, as source.
+
+    HOCBF rows: `a / |a|` (|a| = 1 where a = 0); CLF rows: `-a / n`, n =
+    sqrt(|a|^2 + 1). Literal entries are folded: a row of constants (a
+    speed limit, say) is scaled here, a literal zero stays 0.0.
+    """
+    sign = "-" if clf else ""
+    constant = _constants(a)
+    if constant is not None:
+        norm = math.sqrt(sum(v * v for v in constant) + (1.0 if clf else 0.0)) or 1.0
+        return repr(norm), [repr((-v if clf else v) / norm) for v in constant]
+    terms = [f"{x} * {x}" for x in a if x != "0.0"] + (["1.0"] if clf else [])
+    norm = builder.line(f"({' + '.join(terms)}) ** 0.5" + ("" if clf else " or 1.0"))
+    return norm, ["0.0" if x == "0.0" else builder.line(f"{sign}{x} / {norm}") for x in a]
+
+
+def _constants(names):
+    """The floats of source names that are all literals, or None."""
+    try:
+        return [float(name) for name in names]
+    except ValueError:
+        return None

@@ -40,7 +40,7 @@ from scipy.linalg import cho_factor, cho_solve
 
 from hocbf_drake.model import ModelBase
 from hocbf_drake.qp import unit_rows
-from hocbf_drake.rows import RowValues
+from hocbf_drake.rows import RowLayout, RowValues
 
 __all__ = ["MOTION_FIELDS", "PlantModel", "PlantRows", "PlantState"]
 
@@ -286,6 +286,9 @@ class PlantRows:
         self.abstract_inputs = {name: value for h in self._hocbfs
                                 for name, value in h.abstract_inputs.items()}
         self._nb, self._q = len(self._hocbfs), model.num_controls
+        self.layout = RowLayout(num_barriers=self._nb, num_clfs=0, num_controls=self._q,
+                                num_psi=self.psi_owner.size, num_enabled=self.switchable.size,
+                                num_extra=len(self.extra_names))
 
     def __call__(self, x, t, theta, k, inputs=None):
         nb, q = self._nb, self._q
@@ -313,5 +316,5 @@ class PlantRows:
                 psi = [np.nan] * self.psi_owner.size
                 extra = [np.nan] * len(self.extra_names)
             G, h = unit_rows(a, c, np.zeros((0, q)), np.zeros(0))
-        return RowValues(G=G, h=h, psi=np.array(psi, dtype=float), enabled=on[self.switchable],
-                         barrier_a=a, barrier_c=c, extra=np.array(extra, dtype=float))
+        return RowValues.from_arrays(self.layout, G=G, h=h, psi=psi, enabled=on[self.switchable],
+                                     barrier_a=a, barrier_c=c, extra=extra)

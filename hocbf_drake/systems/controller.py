@@ -1,6 +1,7 @@
 """The HOCBF-CLF QP controller: a QP solved at every zero-order-hold step."""
 
 from dataclasses import dataclass, field
+from math import inf, nan
 
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
@@ -332,20 +333,24 @@ class HocbfClfController(LeafSystem):
         rows = source(x, t, theta, k, {name: port.Eval(context) for name, port in
                                        self._abstract_ports.items()} if self._abstract_ports
                       else None)
+        u_nom = self._nominal_port.Eval(context) if self._nominal_port is not None else None
+        values, blocks = rows.values, rows.layout
+        psi = values[blocks.psi]
+        total = sum(psi)
+        if (self._intersample is None and total - total == 0.0  # every psi finite
+                and all(0.5 < f < inf for f in values[blocks.enabled])):  # every row on
+            # The hot path: the rows as the source gave them, no array made.
+            result = self._qp.solve_flat(values[blocks.rows], values[blocks.bounds], u_nom)
+            return self._finish(discrete_state, t, x, theta, rows, psi, result)
         G, h, psi, flags = rows.G, rows.h, rows.psi, rows.enabled
         off = self._none_off
-        if flags.size and not all(0.5 < f < np.inf for f in flags.tolist()):  # NaN too
+        if flags.size and not all(0.5 < f < inf for f in flags.tolist()):  # NaN too
             if not np.isfinite(flags).all():  # cannot tell whether a row applies: no QP
                 h[:] = np.nan
             off = source.switchable[~(flags > 0.5)]  # rows switched off (eq. 18 idle)
-        if off.size:
-            psi_off = np.isin(source.psi_owner, off)
-            if not np.isfinite(psi[~psi_off]).all():
-                h[:] = np.nan  # a row in use has a non-finite psi (a class-K jet can hide it)
-        else:
-            total = sum(psi.tolist())  # finite: every psi is (else the exact check)
-            if not total - total == 0.0 and not np.isfinite(psi).all():
-                h[:] = np.nan
+        psi_off = np.isin(source.psi_owner, off)
+        if not np.isfinite(psi[~psi_off]).all():
+            h[:] = np.nan  # a row in use has a non-finite psi (a class-K jet can hide it)
         mu = None
         if self._intersample is not None:  # a . u + c >= mu_k: safe between samples
             nb = len(self._hocbfs)
@@ -359,32 +364,39 @@ class HocbfClfController(LeafSystem):
             G[off] = 0.0
             h[off] = -np.inf
             psi[psi_off] = np.nan
+        result = self._qp.solve_rows(G, h, u_nom)
+        return self._finish(discrete_state, t, x, theta, rows, psi.tolist(), result, off=off,
+                            mu=mu, flags=flags)
+
+    def _finish(self, discrete_state, t, x, theta, rows, psi, result, off=None, mu=None,
+                flags=None):
+        """Writes the control and diagnostics of a solved QP, or applies the policy."""
+        status = result.status
+        nb = len(self._hocbfs)
+        extra = rows.values[rows.layout.extra]
+        if status == QpStatus.SOLVED:
+            z, q, tol = result.z, self._model.num_controls, result.active_tolerance
+            margins = result.residual[:nb]
+            diag = [t, 0.0, 0.0, *z[q:], *psi, *[1.0 if m <= tol else 0.0 for m in margins],
+                    *margins, self._solver_codes[result.solver], *extra]
+            if off is not None and off.size:
+                for i in off.tolist():
+                    diag[self.layout.margin_indices[i]] = nan
+            discrete_state.set_value(self._control_state, np.array(z[:q]))
+            discrete_state.set_value(self._diagnostics_state, np.array(diag))
+            return
+        if self._policy == "stop":
+            on = np.setdiff1d(np.arange(nb), off if off is not None else self._none_off)
+            raise self._error(t, x, theta, status, rows.barrier_a, rows.barrier_c, on,
+                              mu=mu, flags=flags, reason=result.reason)
         layout = self.layout
         diag = np.zeros(layout.size)
         diag[layout.time] = t
-        diag[layout.psi_block] = psi
-        if layout.extra:
-            diag[layout.extra_block] = rows.extra
-        u_nom = self._nominal_port.Eval(context) if self._nominal_port is not None else None
-        result = self._qp.solve_rows(G, h, u_nom)
-        status = result.status
         diag[layout.status] = status
-        if status == QpStatus.SOLVED:
-            diag[layout.slack_block] = result.slacks
-            diag[layout.active_block] = result.active
-            diag[layout.margin_block] = result.margins
-            if off.size:
-                diag[layout.margin_indices[off]] = np.nan
-            diag[layout.solver] = self._solver_codes[result.solver]
-            discrete_state.set_value(self._control_state, result.u)
-            discrete_state.set_value(self._diagnostics_state, diag)
-            return
-        if self._policy == "stop":
-            on = np.setdiff1d(np.arange(len(self._hocbfs)), off)
-            raise self._error(t, x, theta, status, rows.barrier_a, rows.barrier_c, on,
-                              mu=mu, flags=flags, reason=result.reason)
-        diag[self.layout.held] = 1.0
-        diag[self.layout.margin_indices] = np.nan
+        diag[layout.held] = 1.0
+        diag[layout.psi_block] = psi
+        diag[layout.margin_indices] = np.nan
+        diag[layout.extra_block] = extra
         discrete_state.set_value(self._diagnostics_state, diag)
         # The control keeps its last value (policy "hold").
 
