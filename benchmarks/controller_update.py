@@ -25,8 +25,13 @@ What is measured, all in the same run (the machine is assumed shared and noisy):
   every step;
 * a null Python LeafSystem update (read the input, write the state) as the floor
   of Drake's event dispatch into Python;
-* a split of one update into pieces (inputs, rows, numpy work in the QP wrapper,
-  UpdateCoefficients, Solve, verification, framework) and a cProfile;
+* the updates of each block once more back to back, with nothing in between
+  (as cbfpy's calls are timed): the issue's targets and cbfpy's ratio use
+  this figure; the interleaved one (each update right after a Clarabel solve
+  and the active_set=False twin, which evict the caches) is shown beside it;
+* a split of one update into pieces, each timed back to back over the same
+  states (the inputs, the rows, the QP's exact step, the rest: Drake's event
+  dispatch, the diagnostics and the state writes) and a cProfile;
 * the wall time of the 30 s closed-loop ACC simulation `run(AccConfig())`.
 
 Every figure is a median over many single calls after a warm-up. The states
@@ -393,10 +398,11 @@ def report_cbfpy(cases, data, result, why):
     ratios = {}
     for case, key in zip(cases, ("acc", "robot")):
         r = result[key]
-        ours = _median(data[case.name]["update"])
+        ours = _median(data[case.name]["back_to_back"])
         u_ours = np.array([case.controller_u[i] for i in range(len(case.states))])
         ratios[case.name] = r["tol_1e-8"]["median_us"] / ours
-        print(f"   {case.name.split(' (')[0]:<9} this update {ours:6.1f} µs; cbfpy:")
+        print(f"   {case.name.split(' (')[0]:<9} this update {ours:6.1f} µs (back to back, as "
+              f"cbfpy's calls are timed); cbfpy:")
         for label, v in (("exact: solver_tol=1e-8, JAX in", r["tol_1e-8"]),
                          ("default tol 1e-3, JAX arrays in", r),
                          ("default tol 1e-3, numpy arrays in", r["numpy_input"])):
@@ -452,12 +458,16 @@ def check_agreement(case, count):
 # rows' scale where a row is active with a zero multiplier.
 AGREE = 1e-3
 
-KEYS = ("fix", "update", "solve", "null", "naive", "naive_auto", "naive_derive", "twin")
+KEYS = ("fix", "update", "back_to_back", "solve", "null", "naive", "naive_auto", "naive_derive",
+        "twin")
 NAIVE = {"naive": {}, "naive_auto": {"auto": True}, "naive_derive": {"derive": True}}
 
 
 def _pass_controller(case, block, rec, u_ctrl, fallbacks, twin_u):
-    """Pass A over a block: FixValue, update, the solver alone, the null update."""
+    """Pass A over a block: the updates back to back (as cbfpy is timed); then state by
+    state FixValue, update, the solver alone, the null update, the active_set=False twin."""
+    for i in block:
+        rec["back_to_back"].append(case.update(case.states[i])[1])
     for i in block:
         x = case.states[i]
         fix, upd, dv = case.update(x)
@@ -536,6 +546,38 @@ def measure(cases, rounds, repeats):
     return data, per_round, du, solvers, fallbacks
 
 
+def split_update(case, repeats):
+    """Medians (µs) of the pieces of one update, each timed back to back over the states."""
+    c, context = case.controller, case.context
+    rows, qp = c._rows, c.qp
+    k = context.get_numeric_parameter(c._class_k_index).value()
+    theta = np.asarray(case.theta, dtype=float)
+    layout = rows.layout
+    flat = [rows(x, 0.0, theta, k).values for x in case.states]
+    pieces = {"update": [], "inputs": [], "rows": [], "qp": []}
+    for _ in range(repeats):
+        for x in case.states:
+            pieces["update"].append(case.update(x)[1])
+        for x in case.states:
+            case.port.FixValue(context, x)
+            t0 = _now()
+            c._inputs(context)
+            pieces["inputs"].append(_now() - t0)
+        for x in case.states:
+            t0 = _now()
+            rows(x, 0.0, theta, k)
+            pieces["rows"].append(_now() - t0)
+        qp.reset()
+        for values in flat:
+            G, h = values[layout.rows], values[layout.bounds]
+            t0 = _now()
+            qp.solve_flat(G, h)
+            pieces["qp"].append(_now() - t0)
+    out = {key: _median(v) for key, v in pieces.items()}
+    out["rest"] = out["update"] - out["inputs"] - out["rows"] - out["qp"]
+    return out
+
+
 def profile_updates(case, count, lines):
     prof = cProfile.Profile()
     xs = [case.states[i % len(case.states)] for i in range(count)]
@@ -610,6 +652,7 @@ def report_case(case, data, per_round, du, solvers, fallbacks, agreement, count)
     labels = [
         ("solver call alone", "solve"),
         ("controller update (net of FixValue)", "update"),
+        ("  the same, back to back (as cbfpy is)", "back_to_back"),
         ("same, active_set=False (solver every step)", "twin"),
         ("controller update + FixValue", "update+fix"),
         ("FixValue(state) alone", "fix"),
@@ -682,7 +725,7 @@ def report_case(case, data, per_round, du, solvers, fallbacks, agreement, count)
     _, text, auto_max, auto_failed = describe(agreement["naive_auto"],
                                               du[case.name]["naive_auto"])
     print(f"         same for the Solve() variant: {text}")
-    return {"update": upd, "solve": solve_med, "naive": naive_med, "twin": stats["twin"][0],
+    return {"update": upd, "back_to_back": stats["back_to_back"][0], "solve": solve_med, "naive": naive_med, "twin": stats["twin"][0],
             "answered": answered,
             "naive_auto": stats["naive_auto"][0], "ratio": float(np.median(ratio)),
             "speedup": float(np.median(speed)), "speedup_auto": float(np.median(speed_auto)),
@@ -740,6 +783,13 @@ def main(argv=None):
         summaries[case.name] = report_case(case, data, per_round, du, solvers,
                                            fallbacks[case.name], agreement[case.name], count)
     cbfpy_ratios = report_cbfpy(cases, data, cbfpy, why)
+    print("\n== one update in pieces, each timed back to back over the same states (medians, µs)")
+    for case in cases:
+        p = split_update(case, args.repeats)
+        print(f"   {case.name.split(' (')[0]:<9} update {p['update']:5.1f} = input ports "
+              f"{p['inputs']:4.1f} + rows {p['rows']:4.1f} + QP (exact step) "
+              f"{p['qp']:4.1f} + rest (Drake's dispatch, diagnostics, state writes) "
+              f"{p['rest']:4.1f}")
     if args.profile:
         for case in cases:
             print(f"\n  cProfile of {args.profile} updates (FixValue included), "
@@ -767,15 +817,16 @@ def main(argv=None):
     print("\n== summary (medians; ratios: median over rounds)")
     for case, (limit, over) in zip(cases, (TARGET_ACC, TARGET_ROBOT)):  # issue 12
         s = summaries[case.name]
-        fast = s["update"] <= limit
+        fast = s["back_to_back"] <= limit
         ratio = cbfpy_ratios.get(case.name)
         versus = ("cbfpy skipped (see above)" if ratio is None else
                   f"cbfpy / update {ratio:.2f}x (target >= {over:g}x: "
                   f"{'MET' if ratio >= over else 'NOT MET'})")
         counts = ", ".join(f"{QpSolver(code).label or 'none'} {int(n)}"
                            for code, n in enumerate(s["answered"]) if n)
-        print(f"  {case.name.split(' (')[0]:<9} update {s['update']:6.1f} µs (target <= "
-              f"{limit:g} µs: {'MET' if fast else 'NOT MET'}) | {versus} | active_set=False "
+        print(f"  {case.name.split(' (')[0]:<9} update {s['back_to_back']:6.1f} µs back to back"
+              f" (target <= {limit:g} µs: {'MET' if fast else 'NOT MET'}; {s['update']:.1f} µs "
+              f"interleaved with solver calls) | {versus} | active_set=False "
               f"{s['twin']:.1f} µs | answered by {counts}")
         met = s["ratio"] <= TARGET_UPDATE_OVER_SOLVE
         fast = s["speedup"] >= TARGET_NAIVE_OVER_UPDATE

@@ -295,23 +295,23 @@ class ActiveSetQp:
         for a in range(k):
             for b in range(a):
                 m_ab = _sum([_mul(rows[a][c], P[b][f]) for f, c in enumerate(free)])
-                s = _sum([m_ab] + [_neg(_mul(L[a][j], L[b][j])) for j in range(b)])
+                s = _sum([m_ab] + [_negmul(L[a][j], L[b][j]) for j in range(b)])
                 L[a][b] = code.let(_div(s, L[b][b]))
             m_aa = code.let(_sum([_mul(rows[a][c], P[a][f]) for f, c in enumerate(free)]))
-            d = code.let(_sum([m_aa] + [_neg(_mul(L[a][j], L[a][j])) for j in range(a)]))
+            d = code.let(_sum([m_aa] + [_negmul(L[a][j], L[a][j]) for j in range(a)]))
             lines.append(f"    if not {_text(d)} > 1e-12 * {_text(m_aa)}:")
             lines.append(f"        return (1, {a})")
             L[a][a] = code.let(f"{_text(d)} ** 0.5")
         w = []
         for a, i in enumerate(R):
             rhs = _sum([h_names[i]]
-                       + [_neg(_mul(rows[a][c], fixed[c])) for c in fixed]
-                       + [_neg(_mul(rows[a][c], yF[f])) for f, c in enumerate(free)])
-            s = _sum([rhs] + [_neg(_mul(L[a][j], w[j])) for j in range(a)])
+                       + [_negmul(rows[a][c], fixed[c]) for c in fixed]
+                       + [_negmul(rows[a][c], yF[f]) for f, c in enumerate(free)])
+            s = _sum([rhs] + [_negmul(L[a][j], w[j]) for j in range(a)])
             w.append(code.let(_div(s, L[a][a])))
         lam = [None] * k
         for a in range(k - 1, -1, -1):
-            s = _sum([w[a]] + [_neg(_mul(L[j][a], lam[j])) for j in range(a + 1, k)])
+            s = _sum([w[a]] + [_negmul(L[j][a], lam[j]) for j in range(a + 1, k)])
             lam[a] = code.let(_div(s, L[a][a]))
         z = [None] * n
         for f, c in enumerate(free):
@@ -321,7 +321,7 @@ class ActiveSetQp:
         for i in S[k:]:  # each bound's multiplier, from stationarity
             c, sign, _ = self._bounds[i - nv]
             moved = _sum([_mul(float(Q[c, j]), _sum([z[j], _neg(y[j])])) for j in range(n)])
-            pushed = _sum([moved] + [_neg(_mul(lam[a], rows[a][c])) for a in range(k)])
+            pushed = _sum([moved] + [_negmul(lam[a], rows[a][c]) for a in range(k)])
             lam.append(code.let(_mul(sign, pushed)))
         lam_text = [_text(v) for v in lam]
         if len(lam) == 1:
@@ -450,12 +450,32 @@ def _mul(a, b):
         if a == 1.0:
             return b
         if a == -1.0:
-            return f"(-{b})"
+            return _neg(b)
     return f"{_text(a)} * {_text(b)}"
 
 
+def _negmul(a, b):
+    """-(a * b), a constant's sign folded in."""
+    if isinstance(a, float):
+        return _mul(-a, b)
+    if isinstance(b, float):
+        return _mul(a, -b)
+    return _neg(_mul(a, b))
+
+
+class _Negated(str):
+    """The source `(-inner)`, which a sum writes as a subtraction."""
+
+    def __new__(cls, inner):
+        text = super().__new__(cls, f"(-{inner})")
+        text.inner = inner
+        return text
+
+
 def _neg(a):
-    return -a if isinstance(a, float) else f"(-{a})"
+    if isinstance(a, float):
+        return -a
+    return a.inner if isinstance(a, _Negated) else _Negated(a)
 
 
 def _div(a, b):
@@ -478,4 +498,7 @@ def _sum(terms):
         return constant
     if constant != 0.0:
         names.append(repr(constant))
-    return "(" + " + ".join(names) + ")" if len(names) > 1 else names[0]
+    if len(names) == 1:
+        return names[0]
+    text = "".join(f" - {t.inner}" if isinstance(t, _Negated) else f" + {t}" for t in names)
+    return f"({text[3:] if text[1] == '+' else '-' + text[3:]})"
