@@ -232,12 +232,12 @@ def _samples(model, state_samples, seed, count=64):
     n = model.num_states
     low, high = (np.full(n, -10.0), np.full(n, 10.0)) if state_samples is None else (
         np.broadcast_to(np.asarray(s, dtype=float), (n,)) for s in state_samples)
-    has_time = model.time is not None
-    out = []
-    for _ in range(count):
-        x = rng.uniform(low, high).tolist()
-        t = [float(rng.uniform(0.0, 10.0))] if has_time else []
-        p = rng.uniform(-10.0, 10.0, model.parameter_variables.size).tolist()
-        out.append((x, t, p))
-    return out
+    nt, n_p = int(model.time is not None), model.parameter_variables.size
+    # One draw for all: per sample x in [low, high], t in [0, 10], the parameters in
+    # [-10, 10] (the stream and the arithmetic of one rng.uniform call per group).
+    u = rng.random((count, n + nt + n_p))
+    x = low + (high - low) * u[:, :n]
+    t = 10.0 * u[:, n:n + nt]
+    p = -10.0 + 20.0 * u[:, n + nt:]
+    return list(zip(x.tolist(), t.tolist(), p.tolist()))
 

@@ -11,7 +11,8 @@ import math
 
 from pydrake.symbolic import Expression, ExpressionKind, FormulaKind, Variable
 
-__all__ = ["FunctionBuilder", "as_expression", "compile_expressions", "is_structurally_zero"]
+__all__ = ["FunctionBuilder", "as_expression", "compile_expressions", "compiled",
+           "is_structurally_zero"]
 
 _UNARY = {
     ExpressionKind.Log: "_log",
@@ -235,6 +236,7 @@ class FunctionBuilder:
         self._num_groups = len(arguments)
         self._writer = _Writer(names)
         self._namespace = dict(_NAMESPACE)
+        self._outputs = 0
 
     def compute(self, expressions):
         """Emits the expressions; returns the source names of their values."""
@@ -246,7 +248,8 @@ class FunctionBuilder:
         A function with an `inline(inputs, outputs)` attribute (source names in,
         lines out) is written in place, not called.
         """
-        out_names = [f"_c{var.get_id()}" for var in outputs]
+        out_names = [f"_c{self._outputs + j}" for j in range(len(outputs))]
+        self._outputs += len(outputs)  # names by count: the same source every build
         for var, out in zip(outputs, out_names, strict=True):
             self._writer.bind(var, out)
         inline = getattr(fn, "inline", None)
@@ -272,10 +275,22 @@ class FunctionBuilder:
             [f"def {self._name}({params}):", *self._header, *self._writer.lines]
             + [f"    return ({', '.join(results)}{',' if results else ''})"]
         )
-        exec(compile(source, f"<hocbf_drake:{self._name}>", "exec"), self._namespace)
+        exec(compiled(source, f"<hocbf_drake:{self._name}>"), self._namespace)
         fn = self._namespace[self._name]
         fn.source = source
         return fn
+
+
+_CODE = {}  # (source, file name) -> code object: a diagram built again compiles nothing
+
+
+def compiled(source, filename):
+    """The code object of `source` (module code), compiled once per process."""
+    key = (source, filename)
+    code = _CODE.get(key)
+    if code is None:
+        code = _CODE[key] = compile(source, filename, "exec")
+    return code
 
 
 def compile_expressions(expressions, arguments, *, name="compiled"):
