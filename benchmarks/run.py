@@ -8,12 +8,17 @@ Rows:
   symbolic rows per step), the same controller with the exact step off
   (`active_set=False`: Clarabel and the polish every step) and cbfpy in
   exact mode when an interpreter with it is found, from
-  `controller_update.py` (medians over single calls, rounds interleaved);
+  `controller_update.py` (medians over single calls, rounds interleaved; each
+  update right after a Clarabel solve, and once more back to back, as cbfpy's
+  calls are timed: the ratio to cbfpy is taken on that figure);
 * the 30 s robot closed loop (`run(RobotConfig())`: Diagram built, simulated
   with Drake's Simulator, logs collected): its wall time and real-time
   factor, against a constant-control Simulator baseline (the same plant fed
-  u = 0 by a ConstantVectorSource, the same state logger, 30 s), the two
-  timed alternately;
+  u = 0 by a ConstantVectorSource, the same state logger, 30 s), and the
+  same loop with a Python controller that does nothing (an IdleController:
+  the same ports, states, sources and loggers, its update reading every
+  input and writing zeros), the floor of any Python controller; all timed
+  alternately, built each run and on a reused Diagram;
 * the parameterization search: simulations per second serially and on
   process pools of 1 and 2 workers (the same samples), from `search.py`.
 
@@ -30,6 +35,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
+from pydrake.systems.framework import LeafSystem
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -42,8 +48,9 @@ from hocbf_drake.scenarios.robot import RobotConfig, RobotScenario, run  # noqa:
 
 
 def controller_rows(updates, rounds, repeats, warmup, seed, cbfpy_python=None):
-    """Per case (name, update, naive, naive/update, active_set=False update, cbfpy exact)
-    in µs (cbfpy None when skipped), and the reason cbfpy was skipped."""
+    """Per case (name, update back to back, update interleaved with solver calls, naive,
+    naive/update, active_set=False update, cbfpy exact) in µs (cbfpy None when skipped),
+    and the reason cbfpy was skipped."""
     rng = np.random.default_rng(seed)
     cases = [controller_update.make_acc_case(rng, updates),
              controller_update.make_unicycle_case(rng, updates)]
@@ -57,7 +64,8 @@ def controller_rows(updates, rounds, repeats, warmup, seed, cbfpy_python=None):
         d = data[case.name]
         speedups = [r["naive"] / r["update"] for r in per_round[case.name]]
         exact = None if cbfpy is None else cbfpy[key]["tol_1e-8"]["median_us"]
-        out.append((case.name, float(np.median(d["update"])) * 1e-3,
+        out.append((case.name, float(np.median(d["back_to_back"])) * 1e-3,
+                    float(np.median(d["update"])) * 1e-3,
                     float(np.median(d["naive"])) * 1e-3, float(np.median(speedups)),
                     float(np.median(d["twin"])) * 1e-3, exact))
     return out, why
@@ -78,6 +86,54 @@ def constant_control_loop(config):
     return builder.Build(), plant
 
 
+class IdleController(LeafSystem):
+    """The ports and states of a HocbfClfController; its update reads every input and
+    writes zeros: the floor of any controller written in Python, in the same loop."""
+
+    def __init__(self, controller):
+        super().__init__()
+        self._inputs = [self.DeclareVectorInputPort(controller.get_input_port(i).get_name(),
+                                                    controller.get_input_port(i).size())
+                        for i in range(controller.num_input_ports())]
+        self._states = [self.DeclareDiscreteState(controller.get_output_port(i).size())
+                        for i in range(controller.num_output_ports())]
+        for i, state in enumerate(self._states):
+            self.DeclareStateOutputPort(controller.get_output_port(i).get_name(), state)
+        self._zeros = [np.zeros(controller.get_output_port(i).size())
+                       for i in range(controller.num_output_ports())]
+        self.DeclarePeriodicDiscreteUpdateEvent(period_sec=controller.dt, offset_sec=0.0,
+                                                update=self._update)
+
+    def _update(self, context, discrete_state):
+        for port in self._inputs:
+            port.Eval(context)
+        for state, zeros in zip(self._states, self._zeros):
+            discrete_state.set_value(state, zeros)
+
+
+def idle_controller_loop(config, real):
+    """make_robot_diagram's loop (plant, parameter sources, three loggers every dt) with
+    an IdleController in place of its HocbfClfController `real`."""
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
+
+    from hocbf_drake.systems.plant import ControlAffinePlant
+
+    builder = DiagramBuilder()
+    plant = builder.AddSystem(ControlAffinePlant(model=real.model))
+    idle = builder.AddSystem(IdleController(real))
+    builder.Connect(plant.get_state_output_port(), idle.GetInputPort("state"))
+    builder.Connect(idle.GetOutputPort("control"), plant.get_control_input_port())
+    for group, values in (("obstacles", [*config.obstacle, config.radius, 1.0]),
+                          ("destination", config.destination)):
+        source = builder.AddSystem(ConstantVectorSource(np.asarray(values, dtype=float)))
+        builder.Connect(source.get_output_port(), idle.GetInputPort(group))
+    for port in (plant.get_state_output_port(), idle.GetOutputPort("control"),
+                 idle.GetOutputPort("diagnostics")):
+        LogVectorOutput(port, builder, publish_period=config.dt)
+    return builder.Build(), plant
+
+
 def closed_loop_rows(runs):
     """Median wall times (s) of run(RobotConfig()) and of the constant-control baseline."""
     from pydrake.systems.analysis import Simulator
@@ -95,16 +151,27 @@ def closed_loop_rows(runs):
         result = run(config)
         assert result.feasible and len(result.t) == round(config.duration / config.dt)
 
+    def idle(diagram=None):  # built each run unless given, as the baseline and closed loop
+        diagram, plant = (diagram or idle_controller_loop(config, real))
+        simulator = Simulator(diagram)
+        context = simulator.get_mutable_context()
+        plant.set_state(plant.GetMyMutableContextFromRoot(context), config.x0)
+        simulator.AdvanceTo(config.duration)
+
     loop = make_robot_diagram(config)
+    real = loop.controller
+    idle_built = idle_controller_loop(config, real)
 
     def reused():  # the same Diagram each time: the simulation and the logs alone
         result = run(config, loop=loop)
         assert result.feasible
 
-    closed_loop(), baseline(), reused()  # warm-up
-    walls = {"closed": [], "baseline": [], "build": [], "reused": []}
+    closed_loop(), baseline(), reused(), idle(), idle(idle_built)  # warm-up
+    walls = {"closed": [], "baseline": [], "build": [], "reused": [], "idle": [],
+             "idle_reused": []}
     for i in range(runs):
-        order = (("closed", closed_loop), ("baseline", baseline), ("reused", reused))
+        order = (("closed", closed_loop), ("baseline", baseline), ("reused", reused),
+                 ("idle", idle), ("idle_reused", lambda: idle(idle_built)))
         for name, fn in (order if i % 2 == 0 else order[::-1]):
             start = time.perf_counter()
             fn()
@@ -162,17 +229,19 @@ def main(argv=None):
     rows = []
     found, why = controller_rows(args.updates, rounds, repeats, warmup, args.seed,
                                  args.cbfpy_python)
-    for name, update, naive, speedup, twin, cbfpy in found:
+    for name, back_to_back, update, naive, speedup, twin, cbfpy in found:
         label = {"ACC": "ACC QP (1 HOCBF, 1 CLF)",
                  "unicycle": "robot QP (5 HOCBFs, 2 CLFs)"}[name.split(" (")[0]]
         rows.append((f"controller update, {label}, median", f"{update:.0f} µs",
                      f"naive {naive:.0f} µs", f"naive / update {speedup:.1f}"))
         rows.append(("  the same, exact step off (active_set=False)", f"{twin:.0f} µs",
                      "", f"{twin / update:.1f} x slower"))
-        rows.append(("  cbfpy 0.1.0, exact mode (solver_tol=1e-8)",
-                     "" if cbfpy is None else f"{update:.0f} µs",
+        rows.append(("  the same updates back to back (as cbfpy's calls are timed)",
+                     f"{back_to_back:.0f} µs", "", ""))
+        rows.append(("  cbfpy 0.1.0, exact mode (solver_tol=1e-8), back to back",
+                     "" if cbfpy is None else f"{back_to_back:.0f} µs",
                      "skipped" if cbfpy is None else f"cbfpy {cbfpy:.0f} µs",
-                     "" if cbfpy is None else f"cbfpy / update {cbfpy / update:.1f}"))
+                     "" if cbfpy is None else f"cbfpy / update {cbfpy / back_to_back:.1f}"))
     horizon, walls = closed_loop_rows(args.runs)
     rows.append((f"robot closed loop, {horizon:.0f} s (median wall)",
                  f"{walls['closed'] * 1e3:.0f} ms",
@@ -184,6 +253,13 @@ def main(argv=None):
     rows.append(("  the same loop on a reused Diagram", f"{walls['reused'] * 1e3:.0f} ms",
                  f"u = 0 Simulator {walls['baseline'] * 1e3:.0f} ms",
                  f"loop / baseline {walls['reused'] / walls['baseline']:.1f}"))
+    rows.append(("  floor: the loop with a Python controller doing nothing",
+                 f"{walls['idle'] * 1e3:.0f} ms",
+                 f"u = 0 Simulator {walls['baseline'] * 1e3:.0f} ms",
+                 f"idle loop / baseline {walls['idle'] / walls['baseline']:.1f}"))
+    rows.append(("  the same floor on a reused Diagram", f"{walls['idle_reused'] * 1e3:.0f} ms",
+                 f"u = 0 Simulator {walls['baseline'] * 1e3:.0f} ms",
+                 f"idle loop / baseline {walls['idle_reused'] / walls['baseline']:.1f}"))
     found, runs = search_rows(args.samples, args.iterations, args.seed)
     serial = found[0][2]
     one = found[1][2]
