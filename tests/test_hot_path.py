@@ -85,6 +85,47 @@ def test_every_wrong_warm_start_gives_the_exact_optimum():
     assert checked > 1000
 
 
+def test_bound_rows_in_the_set_with_a_coupled_cost_give_the_exact_optimum():
+    # A non-diagonal H couples the variables a bound row fixes with the free ones
+    # (the step's y_F = z0_F + Q_FF^-1 Q_FB (z0_B - z_B)); sets hold both bounds of
+    # one variable too (the second depends on the first).
+    rng = np.random.default_rng(7)
+    checked = bounds_in_start = 0
+    for _ in range(12):
+        q = 3
+        A = rng.normal(size=(q, q))
+        H = A @ A.T + 0.3 * np.eye(q)
+        assert np.abs(H - np.diag(np.diag(H))).max() > 0.1
+        qp = HocbfClfQp(num_controls=q, num_barriers=2, slack_weights=[2.0],
+                        u_min=-rng.uniform(0.1, 1.0, q), u_max=rng.uniform(0.1, 1.0, q),
+                        control_weight=H)
+        G, h = unit_rows(rng.normal(size=(2, q)), rng.normal(size=2), rng.normal(size=(1, q)),
+                         rng.normal(size=1))
+        u_nominal = rng.normal(size=q)
+        first = qp.solve_rows(G, h, u_nominal)
+        Q, b, G_all, h_all = qp.problem()
+        reference = solve_exactly(Q, b, G_all, h_all)
+        if reference is None:
+            assert first.status == QpStatus.INFEASIBLE
+            continue
+        assert first.status == QpStatus.SOLVED
+        np.testing.assert_allclose(answer(first), reference, rtol=1e-9, atol=1e-9)
+        nr = G.shape[0]
+        step = ActiveSetQp(Q, nr, [(j, G_all[i, j], h_all[i]) for i in range(nr, len(h_all))
+                                   for j in np.flatnonzero(G_all[i])])
+        z0 = (-np.linalg.solve(Q, b)).tolist()
+        for start in itertools.chain.from_iterable(  # every set of up to 3 rows
+                itertools.combinations(range(len(h_all)), k) for k in range(4)):
+            certificate = step.solve(G.ravel().tolist(), h.tolist(), z0, start)
+            assert certificate is not None, start
+            np.testing.assert_allclose(certificate.z, reference, rtol=1e-9, atol=1e-9)
+            primal, stationarity = kkt_certificate(Q, b, G_all, h_all, np.array(certificate.z))
+            assert primal <= 1e-9 and stationarity <= 1e-9, start
+            checked += 1
+            bounds_in_start += any(i >= nr for i in start)
+    assert checked == 1040 and bounds_in_start == 976  # 8 feasible QPs x 130 starts
+
+
 def test_a_qp_with_no_solution_is_never_certified():
     # u1 - u2 >= 0.5 and u1 - u2 <= 0.45: each row holds somewhere in the box, not both
     qp = HocbfClfQp(num_controls=2, num_barriers=2, slack_weights=[3.0], u_min=[-1.0, -1.0],
