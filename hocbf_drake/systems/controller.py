@@ -1,7 +1,7 @@
 """The HOCBF-CLF QP controller: a QP solved at every zero-order-hold step."""
 
 from dataclasses import dataclass, field
-from math import inf, nan
+from math import inf, isfinite, nan
 
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
@@ -204,6 +204,10 @@ class HocbfClfController(LeafSystem):
             u_min=model.u_min, u_max=model.u_max, control_weight=control_weight,
             solver=solver, fallback=fallback, active_set=active_set)
         self._rows = model.row_source(hocbfs, clfs)  # a, c, psi at x: symbolic or numeric
+        self._switchable = self._rows.switchable.tolist()
+        self._psi_owner = self._rows.psi_owner.tolist()
+        self._psi_of = {i: slice(self._psi_owner.index(i), self._psi_owner.index(i)
+                                 + hocbfs[i].relative_degree) for i in self._switchable}
         self.layout = DiagnosticsLayout(hocbfs, clfs, self._rows.extra_names)
         self._solver_codes = {code.label: float(code) for code in QpSolver}
         self._none_off = np.zeros(0, dtype=int)
@@ -335,13 +339,24 @@ class HocbfClfController(LeafSystem):
                       else None)
         u_nom = self._nominal_port.Eval(context) if self._nominal_port is not None else None
         values, blocks = rows.values, rows.layout
-        psi = values[blocks.psi]
-        total = sum(psi)
-        if (self._intersample is None and total - total == 0.0  # every psi finite
-                and all(0.5 < f < inf for f in values[blocks.enabled])):  # every row on
+        psi, flags = values[blocks.psi], values[blocks.enabled]
+        if self._intersample is None and all(abs(f) < inf for f in flags):  # NaN fails too
             # The hot path: the rows as the source gave them, no array made.
-            result = self._qp.solve_flat(values[blocks.rows], values[blocks.bounds], u_nom)
-            return self._finish(discrete_state, t, x, theta, rows, psi, result)
+            G, h = values[blocks.rows], values[blocks.bounds]
+            off = [i for i, f in zip(self._switchable, flags) if not f > 0.5]
+            used = psi
+            if off:  # rows switched off (eq. 18 idle): a zero row, bound -inf, psi NaN
+                G, h, psi, n = list(G), list(h), list(psi), blocks.shape[1]
+                for i in off:
+                    G[i * n:(i + 1) * n] = [0.0] * n
+                    h[i] = -inf
+                    psi[self._psi_of[i]] = [nan] * self._hocbfs[i].relative_degree
+                used = [p for p, i in zip(values[blocks.psi], self._psi_owner) if i not in off]
+            total = sum(used)  # finite: every psi in use is (else the exact check)
+            if total - total != 0.0 and not all(map(isfinite, used)):
+                h = [nan] * len(h)  # a row in use has a non-finite psi: NON_FINITE
+            result = self._qp.solve_flat(G, h, u_nom)
+            return self._finish(discrete_state, t, x, theta, rows, psi, result, off=off)
         G, h, psi, flags = rows.G, rows.h, rows.psi, rows.enabled
         off = self._none_off
         if flags.size and not all(0.5 < f < inf for f in flags.tolist()):  # NaN too
@@ -365,12 +380,15 @@ class HocbfClfController(LeafSystem):
             h[off] = -np.inf
             psi[psi_off] = np.nan
         result = self._qp.solve_rows(G, h, u_nom)
-        return self._finish(discrete_state, t, x, theta, rows, psi.tolist(), result, off=off,
-                            mu=mu, flags=flags)
+        return self._finish(discrete_state, t, x, theta, rows, psi.tolist(), result,
+                            off=off.tolist(), mu=mu, flags=flags)
 
-    def _finish(self, discrete_state, t, x, theta, rows, psi, result, off=None, mu=None,
+    def _finish(self, discrete_state, t, x, theta, rows, psi, result, off=(), mu=None,
                 flags=None):
-        """Writes the control and diagnostics of a solved QP, or applies the policy."""
+        """Writes the control and diagnostics of a solved QP, or applies the policy.
+
+        off: the HOCBFs whose rows were switched off (a list).
+        """
         status = result.status
         nb = len(self._hocbfs)
         extra = rows.values[rows.layout.extra]
@@ -379,16 +397,16 @@ class HocbfClfController(LeafSystem):
             margins = result.residual[:nb]
             diag = [t, 0.0, 0.0, *z[q:], *psi, *[1.0 if m <= tol else 0.0 for m in margins],
                     *margins, self._solver_codes[result.solver], *extra]
-            if off is not None and off.size:
-                for i in off.tolist():
-                    diag[self.layout.margin_indices[i]] = nan
+            for i in off:
+                diag[self.layout.margin_indices[i]] = nan
             discrete_state.set_value(self._control_state, np.array(z[:q]))
             discrete_state.set_value(self._diagnostics_state, np.array(diag))
             return
         if self._policy == "stop":
-            on = np.setdiff1d(np.arange(nb), off if off is not None else self._none_off)
+            on = [i for i in range(nb) if i not in off]
             raise self._error(t, x, theta, status, rows.barrier_a, rows.barrier_c, on,
-                              mu=mu, flags=flags, reason=result.reason)
+                              mu=mu, flags=rows.enabled if flags is None else flags,
+                              reason=result.reason)
         layout = self.layout
         diag = np.zeros(layout.size)
         diag[layout.time] = t
