@@ -55,6 +55,27 @@ def box_problem(rng, q=2, nb=3, nc=1):
     return qp, G, h
 
 
+def assert_every_start_is_exact(qp, G, h, reference):
+    """From every start set of up to 3 rows, the step alone certifies the reference
+    optimum (and a KKT point); returns the starts tried and those holding a bound row."""
+    Q, b, G_all, h_all = qp.problem()
+    nr = G.shape[0]
+    step = ActiveSetQp(Q, nr, [(j, G_all[i, j], h_all[i]) for i in range(nr, len(h_all))
+                               for j in np.flatnonzero(G_all[i])])
+    z0 = (-np.linalg.solve(Q, b)).tolist()
+    tried = with_bounds = 0
+    for start in itertools.chain.from_iterable(
+            itertools.combinations(range(len(h_all)), k) for k in range(4)):
+        certificate = step.solve(G.ravel().tolist(), h.tolist(), z0, start)
+        assert certificate is not None, start
+        np.testing.assert_allclose(certificate.z, reference, rtol=1e-9, atol=1e-9)
+        primal, stationarity = kkt_certificate(Q, b, G_all, h_all, np.array(certificate.z))
+        assert primal <= 1e-9 and stationarity <= 1e-9, start
+        tried += 1
+        with_bounds += any(i >= nr for i in start)
+    return tried, with_bounds
+
+
 def test_every_wrong_warm_start_gives_the_exact_optimum():
     rng = np.random.default_rng(12)
     checked = 0
@@ -66,17 +87,7 @@ def test_every_wrong_warm_start_gives_the_exact_optimum():
         if reference is None:
             assert first.status == QpStatus.INFEASIBLE
             continue
-        Q, b, G_all, h_all = qp.problem()
-        nr = G.shape[0]
-        step = ActiveSetQp(Q, nr, [(j, G_all[i, j], h_all[i]) for i in range(nr, len(h_all))
-                                   for j in np.flatnonzero(G_all[i])])
-        z0 = (-np.linalg.solve(Q, b)).tolist()
-        for start in itertools.chain.from_iterable(  # every set of up to 3 rows
-                itertools.combinations(range(len(h_all)), k) for k in range(4)):
-            certificate = step.solve(G.ravel().tolist(), h.tolist(), z0, start)
-            assert certificate is not None, start
-            np.testing.assert_allclose(certificate.z, reference, rtol=1e-9, atol=1e-9)
-            checked += 1
+        checked += assert_every_start_is_exact(qp, G, h, reference)[0]
         # the same through the QP, its warm set overwritten with a wrong one
         qp._warm = [0, 1, 2]
         result = qp.solve_rows(G, h, u_nominal)
@@ -110,19 +121,9 @@ def test_bound_rows_in_the_set_with_a_coupled_cost_give_the_exact_optimum():
             continue
         assert first.status == QpStatus.SOLVED
         np.testing.assert_allclose(answer(first), reference, rtol=1e-9, atol=1e-9)
-        nr = G.shape[0]
-        step = ActiveSetQp(Q, nr, [(j, G_all[i, j], h_all[i]) for i in range(nr, len(h_all))
-                                   for j in np.flatnonzero(G_all[i])])
-        z0 = (-np.linalg.solve(Q, b)).tolist()
-        for start in itertools.chain.from_iterable(  # every set of up to 3 rows
-                itertools.combinations(range(len(h_all)), k) for k in range(4)):
-            certificate = step.solve(G.ravel().tolist(), h.tolist(), z0, start)
-            assert certificate is not None, start
-            np.testing.assert_allclose(certificate.z, reference, rtol=1e-9, atol=1e-9)
-            primal, stationarity = kkt_certificate(Q, b, G_all, h_all, np.array(certificate.z))
-            assert primal <= 1e-9 and stationarity <= 1e-9, start
-            checked += 1
-            bounds_in_start += any(i >= nr for i in start)
+        tried, with_bounds = assert_every_start_is_exact(qp, G, h, reference)
+        checked += tried
+        bounds_in_start += with_bounds
     assert checked == 1040 and bounds_in_start == 976  # 8 feasible QPs x 130 starts
 
 
