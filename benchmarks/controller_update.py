@@ -30,8 +30,10 @@ What is measured, all in the same run (the machine is assumed shared and noisy):
   this figure; the interleaved one (each update right after a Clarabel solve
   and the active_set=False twin, which evict the caches) is shown beside it;
 * a split of one update into pieces, each timed back to back over the same
-  states (the inputs, the rows, the QP's exact step, the rest: Drake's event
-  dispatch, the diagnostics and the state writes) and a cProfile;
+  states (the input ports, the rows, the QP's exact step; the rest: the
+  class-K parameters, the checks, the diagnostics, the state writes, Drake's
+  event dispatch, and what the pieces cost more inside an update than alone
+  on warm caches) and a cProfile;
 * the wall time of the 30 s closed-loop ACC simulation `run(AccConfig())`.
 
 Every figure is a median over many single calls after a warm-up. The states
@@ -788,8 +790,9 @@ def main(argv=None):
         p = split_update(case, args.repeats)
         print(f"   {case.name.split(' (')[0]:<9} update {p['update']:5.1f} = input ports "
               f"{p['inputs']:4.1f} + rows {p['rows']:4.1f} + QP (exact step) "
-              f"{p['qp']:4.1f} + rest (Drake's dispatch, diagnostics, state writes) "
-              f"{p['rest']:4.1f}")
+              f"{p['qp']:4.1f} + rest {p['rest']:4.1f} (class-K parameters, checks, diagnostics, "
+              "state writes, Drake's dispatch, and the pieces' extra cost in place: alone, "
+              "each runs on warm caches)")
     if args.profile:
         for case in cases:
             print(f"\n  cProfile of {args.profile} updates (FixValue included), "

@@ -177,9 +177,10 @@ class ActiveSetQp:
             elif code == 2 and (j := S[out[1]]) in opposite and j not in swapped \
                     and opposite[j] not in S:
                 # a bound let go: the control most often runs to its other bound (a
-                # turn rate from -max to +max), so that bound comes in, once per bound
+                # turn rate from -max to +max), so that bound comes in, once per
+                # variable (let go in turn, it just leaves: the control is in between)
                 del S[out[1]]
-                swapped.add(j)
+                swapped.update((j, opposite[j]))
                 insort(S, opposite[j])
             elif code in (1, 2):  # a dependent row, or the most negative multiplier
                 del S[out[1]]

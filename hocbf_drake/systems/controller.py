@@ -204,6 +204,7 @@ class HocbfClfController(LeafSystem):
             u_min=model.u_min, u_max=model.u_max, control_weight=control_weight,
             solver=solver, fallback=fallback, active_set=active_set)
         self._rows = model.row_source(hocbfs, clfs)  # a, c, psi at x: symbolic or numeric
+        self._num_barriers, self._num_controls = len(hocbfs), q
         self._switchable = self._rows.switchable.tolist()
         self._psi_owner = self._rows.psi_owner.tolist()
         self._psi_of = {i: slice(self._psi_owner.index(i), self._psi_owner.index(i)
@@ -340,10 +341,10 @@ class HocbfClfController(LeafSystem):
         u_nom = self._nominal_port.Eval(context) if self._nominal_port is not None else None
         values, blocks = rows.values, rows.layout
         psi, flags = values[blocks.psi], values[blocks.enabled]
-        if self._intersample is None and all(abs(f) < inf for f in flags):  # NaN fails too
-            # The hot path: the rows as the source gave them, no array made.
+        if self._intersample is None and (not flags or all(abs(f) < inf for f in flags)):
+            # The hot path (every flag finite, NaN too fails): no array made.
             G, h = values[blocks.rows], values[blocks.bounds]
-            off = [i for i, f in zip(self._switchable, flags) if not f > 0.5]
+            off = [i for i, f in zip(self._switchable, flags) if not f > 0.5] if flags else []
             used = psi
             if off:  # rows switched off (eq. 18 idle): a zero row, bound -inf, psi NaN
                 G, h, psi, n = list(G), list(h), list(psi), blocks.shape[1]
@@ -390,10 +391,10 @@ class HocbfClfController(LeafSystem):
         off: the HOCBFs whose rows were switched off (a list).
         """
         status = result.status
-        nb = len(self._hocbfs)
+        nb, q = self._num_barriers, self._num_controls
         extra = rows.values[rows.layout.extra]
         if status == QpStatus.SOLVED:
-            z, q, tol = result.z, self._model.num_controls, result.active_tolerance
+            z, tol = result.z, result.active_tolerance
             margins = result.residual[:nb]
             diag = [t, 0.0, 0.0, *z[q:], *psi, *[1.0 if m <= tol else 0.0 for m in margins],
                     *margins, self._solver_codes[result.solver], *extra]
