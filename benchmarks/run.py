@@ -17,8 +17,10 @@ Rows:
   u = 0 by a ConstantVectorSource, the same state logger, 30 s), and the
   same loop with a Python controller that does nothing (an IdleController:
   the same ports, states, sources and loggers, its update reading every
-  input and writing zeros), the floor of any Python controller; all timed
-  alternately, built each run and on a reused Diagram;
+  input and writing zeros), the floor of any Python controller, with and
+  without its control and diagnostics loggers; all timed alternately, built
+  each run and on a reused Diagram; and the integrator's steps and
+  derivative evaluations in the closed loop and the u = 0 run;
 * the parameterization search: simulations per second serially and on
   process pools of 1 and 2 workers (the same samples), from `search.py`.
 
@@ -111,8 +113,8 @@ class IdleController(LeafSystem):
             discrete_state.set_value(state, zeros)
 
 
-def idle_controller_loop(config, real):
-    """make_robot_diagram's loop (plant, parameter sources, three loggers every dt) with
+def idle_controller_loop(config, real, loggers=("state", "control", "diagnostics")):
+    """make_robot_diagram's loop (plant, parameter sources, its loggers every dt) with
     an IdleController in place of its HocbfClfController `real`."""
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
@@ -128,14 +130,27 @@ def idle_controller_loop(config, real):
                           ("destination", config.destination)):
         source = builder.AddSystem(ConstantVectorSource(np.asarray(values, dtype=float)))
         builder.Connect(source.get_output_port(), idle.GetInputPort(group))
-    for port in (plant.get_state_output_port(), idle.GetOutputPort("control"),
-                 idle.GetOutputPort("diagnostics")):
-        LogVectorOutput(port, builder, publish_period=config.dt)
+    ports = {"state": plant.get_state_output_port(), "control": idle.GetOutputPort("control"),
+             "diagnostics": idle.GetOutputPort("diagnostics")}
+    for name in loggers:
+        LogVectorOutput(ports[name], builder, publish_period=config.dt)
     return builder.Build(), plant
 
 
+def integrator_counts(diagram, plant, x0, duration, set_state):
+    """(integrator steps, derivative evaluations) of one run of Drake's default Simulator."""
+    from pydrake.systems.analysis import Simulator
+
+    simulator = Simulator(diagram)
+    set_state(plant, simulator.get_mutable_context(), x0)
+    simulator.AdvanceTo(duration)
+    integrator = simulator.get_integrator()
+    return integrator.get_num_steps_taken(), integrator.get_num_derivative_evaluations()
+
+
 def closed_loop_rows(runs):
-    """Median wall times (s) of run(RobotConfig()) and of the constant-control baseline."""
+    """The 30 s horizon; median wall times (s) of run(RobotConfig()), its baselines and
+    floors; and the integrator's counts in the closed loop and the u = 0 baseline."""
     from pydrake.systems.analysis import Simulator
 
     config = RobotConfig()
@@ -161,6 +176,7 @@ def closed_loop_rows(runs):
     loop = make_robot_diagram(config)
     real = loop.controller
     idle_built = idle_controller_loop(config, real)
+    idle_state_logger = idle_controller_loop(config, real, loggers=("state",))
 
     def reused():  # the same Diagram each time: the simulation and the logs alone
         result = run(config, loop=loop)
@@ -168,10 +184,11 @@ def closed_loop_rows(runs):
 
     closed_loop(), baseline(), reused(), idle(), idle(idle_built)  # warm-up
     walls = {"closed": [], "baseline": [], "build": [], "reused": [], "idle": [],
-             "idle_reused": []}
+             "idle_reused": [], "idle_state_logger": []}
     for i in range(runs):
         order = (("closed", closed_loop), ("baseline", baseline), ("reused", reused),
-                 ("idle", idle), ("idle_reused", lambda: idle(idle_built)))
+                 ("idle", idle), ("idle_reused", lambda: idle(idle_built)),
+                 ("idle_state_logger", lambda: idle(idle_state_logger)))
         for name, fn in (order if i % 2 == 0 else order[::-1]):
             start = time.perf_counter()
             fn()
@@ -179,7 +196,19 @@ def closed_loop_rows(runs):
         start = time.perf_counter()
         make_robot_diagram(config)
         walls["build"].append(time.perf_counter() - start)
-    return config.duration, {k: float(np.median(v)) for k, v in walls.items()}
+    walls = {k: float(np.median(v)) for k, v in walls.items()}
+
+    def plant_state(plant, context, x):
+        plant.set_state(plant.GetMyMutableContextFromRoot(context), x)
+
+    def loop_state(_, context, x):
+        loop.set_initial_state(context, x)
+
+    counts = {"closed loop": integrator_counts(loop.diagram, None, config.x0, config.duration,
+                                               loop_state),
+              "u = 0": integrator_counts(*constant_control_loop(config), config.x0,
+                                         config.duration, plant_state)}
+    return config.duration, walls, counts
 
 
 def search_rows(samples, iterations, seed):
@@ -242,7 +271,7 @@ def main(argv=None):
                      "" if cbfpy is None else f"{back_to_back:.0f} µs",
                      "skipped" if cbfpy is None else f"cbfpy {cbfpy:.0f} µs",
                      "" if cbfpy is None else f"cbfpy / update {cbfpy / back_to_back:.1f}"))
-    horizon, walls = closed_loop_rows(args.runs)
+    horizon, walls, counts = closed_loop_rows(args.runs)
     rows.append((f"robot closed loop, {horizon:.0f} s (median wall)",
                  f"{walls['closed'] * 1e3:.0f} ms",
                  f"u = 0 Simulator {walls['baseline'] * 1e3:.0f} ms",
@@ -260,6 +289,8 @@ def main(argv=None):
     rows.append(("  the same floor on a reused Diagram", f"{walls['idle_reused'] * 1e3:.0f} ms",
                  f"u = 0 Simulator {walls['baseline'] * 1e3:.0f} ms",
                  f"idle loop / baseline {walls['idle_reused'] / walls['baseline']:.1f}"))
+    rows.append(("    of it, the control and diagnostics loggers",
+                 f"{(walls['idle_reused'] - walls['idle_state_logger']) * 1e3:.1f} ms", "", ""))
     found, runs = search_rows(args.samples, args.iterations, args.seed)
     serial = found[0][2]
     one = found[1][2]
@@ -268,6 +299,9 @@ def main(argv=None):
                      f"serial {runs / serial:.1f} runs/s",
                      f"speed-up over 1 worker {one / wall:.2f}"))
     print(table(rows, args.markdown))
+    print("(integrator, Drake's default RK3 at accuracy 1e-4 over the 30 s: " + "; ".join(
+        f"{name} {steps} steps, {evaluations} derivative evaluations"
+        for name, (steps, evaluations) in counts.items()) + ")")
     if why:
         print(f"(cbfpy skipped: {why})")
     print(f"(search: distance barrier, no u2 >= -0.5, {args.samples} samples, "
