@@ -126,13 +126,13 @@ class SymbolicRows:
     abstract_inputs = {}  # noqa: RUF012 (read only)
 
     def __init__(self, model, hocbfs, clfs):
-        self._model = model
+        self._time = [] if model.time is None else None  # [t] per call if f, g or b use t
         self._function, self.layout, self.psi_owner, self.switchable = _compile_rows(
             model, hocbfs, clfs)
 
     def __call__(self, x, t, theta, k, inputs=None):
         try:
-            values = self._function(x.tolist(), [t] if self._model.time is not None else [],
+            values = self._function(x.tolist(), [t] if self._time is None else self._time,
                                     theta.tolist(), k.tolist())
         except (OverflowError, ZeroDivisionError):  # a huge input: no finite row
             values = (np.nan,) * self.layout.size

@@ -212,6 +212,7 @@ class HocbfClfController(LeafSystem):
         self.layout = DiagnosticsLayout(hocbfs, clfs, self._rows.extra_names)
         self._solver_codes = {code.label: float(code) for code in QpSolver}
         self._none_off = np.zeros(0, dtype=int)
+        self._no_parameters = np.zeros(0)
 
         self._state_port = self.DeclareVectorInputPort("state", model.num_states)
         self._parameter_ports = [self.DeclareVectorInputPort(group, variables.size)
@@ -318,7 +319,7 @@ class HocbfClfController(LeafSystem):
     def _inputs(self, context):
         x = self._state_port.Eval(context)
         theta = (np.concatenate([p.Eval(context) for p in self._parameter_ports])
-                 if self._parameter_ports else np.zeros(0))
+                 if self._parameter_ports else self._no_parameters)
         return x, theta
 
     def _initialize(self, context, discrete_state):
@@ -341,10 +342,12 @@ class HocbfClfController(LeafSystem):
         u_nom = self._nominal_port.Eval(context) if self._nominal_port is not None else None
         values, blocks = rows.values, rows.layout
         psi, flags = values[blocks.psi], values[blocks.enabled]
-        if self._intersample is None and (not flags or all(abs(f) < inf for f in flags)):
-            # The hot path (every flag finite, NaN too fails): no array made.
+        on = sum(flags)  # finite: every flag is (else, or on an overflow, the array path)
+        if self._intersample is None and on - on == 0.0:
+            # The hot path: no array made.
             G, h = values[blocks.rows], values[blocks.bounds]
-            off = [i for i, f in zip(self._switchable, flags) if not f > 0.5] if flags else []
+            off = [] if not flags or min(flags) > 0.5 else [
+                i for i, f in zip(self._switchable, flags) if not f > 0.5]
             used = psi
             if off:  # rows switched off (eq. 18 idle): a zero row, bound -inf, psi NaN
                 G, h, psi, n = list(G), list(h), list(psi), blocks.shape[1]
