@@ -1,7 +1,7 @@
 """The HOCBF-CLF QP controller: a QP solved at every zero-order-hold step."""
 
 from dataclasses import dataclass, field
-from math import inf, isfinite, nan
+from math import inf, isfinite, nan, sqrt
 
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
@@ -211,7 +211,6 @@ class HocbfClfController(LeafSystem):
                                  + hocbfs[i].relative_degree) for i in self._switchable}
         self.layout = DiagnosticsLayout(hocbfs, clfs, self._rows.extra_names)
         self._solver_codes = {code.label: float(code) for code in QpSolver}
-        self._none_off = np.zeros(0, dtype=int)
         self._no_parameters = np.zeros(0)
 
         self._state_port = self.DeclareVectorInputPort("state", model.num_states)
@@ -341,54 +340,33 @@ class HocbfClfController(LeafSystem):
                       else None)
         u_nom = self._nominal_port.Eval(context) if self._nominal_port is not None else None
         values, blocks = rows.values, rows.layout
-        psi, flags = values[blocks.psi], values[blocks.enabled]
-        on = sum(flags)  # finite: every flag is (else, or on an overflow, the array path)
-        if self._intersample is None and on - on == 0.0:
-            # The hot path: no array made.
-            G, h = values[blocks.rows], values[blocks.bounds]
-            off = [] if not flags or min(flags) > 0.5 else [
-                i for i, f in zip(self._switchable, flags) if not f > 0.5]
-            used = psi
-            if off:  # rows switched off (eq. 18 idle): a zero row, bound -inf, psi NaN
-                G, h, psi, n = list(G), list(h), list(psi), blocks.shape[1]
-                for i in off:
-                    G[i * n:(i + 1) * n] = [0.0] * n
-                    h[i] = -inf
-                    psi[self._psi_of[i]] = [nan] * self._hocbfs[i].relative_degree
-                used = [p for p, i in zip(values[blocks.psi], self._psi_owner) if i not in off]
-            total = sum(used)  # finite: every psi in use is (else the exact check)
-            if total - total != 0.0 and not all(map(isfinite, used)):
-                h = [nan] * len(h)  # a row in use has a non-finite psi: NON_FINITE
-            result = self._qp.solve_flat(G, h, u_nom)
-            return self._finish(discrete_state, t, x, theta, rows, psi, result, off=off)
-        G, h, psi, flags = rows.G, rows.h, rows.psi, rows.enabled
-        off = self._none_off
-        if flags.size and not all(0.5 < f < inf for f in flags.tolist()):  # NaN too
-            if not np.isfinite(flags).all():  # cannot tell whether a row applies: no QP
-                h[:] = np.nan
-            off = source.switchable[~(flags > 0.5)]  # rows switched off (eq. 18 idle)
-        psi_off = np.isin(source.psi_owner, off)
-        if not np.isfinite(psi[~psi_off]).all():
-            h[:] = np.nan  # a row in use has a non-finite psi (a class-K jet can hide it)
+        G, h, psi = values[blocks.rows], values[blocks.bounds], values[blocks.psi]
+        flags = values[blocks.enabled]
+        on = sum(flags)  # finite: every flag is (on an overflow, each is checked)
+        known = on - on == 0.0 or all(map(isfinite, flags))
+        off = [] if not flags or (known and min(flags) > 0.5) else [  # eq. 18 idle; NaN too
+            i for i, f in zip(self._switchable, flags) if not f > 0.5]
         mu = None
         if self._intersample is not None:  # a . u + c >= mu_k: safe between samples
-            nb = len(self._hocbfs)
             a = rows.barrier_a
             mu = self._intersample.margins(x, t, theta, k, rows.barrier_c, a, skip=off)
-            with np.errstate(invalid="ignore", over="ignore"):  # non-finite: NON_FINITE
-                norm = np.sqrt((a * a).sum(axis=1))
-                norm[norm == 0.0] = 1.0
-                h[:nb] += mu / norm
-        if off.size:
-            G[off] = 0.0
-            h[off] = -np.inf
-            psi[psi_off] = np.nan
-        result = self._qp.solve_rows(G, h, u_nom)
-        return self._finish(discrete_state, t, x, theta, rows, psi.tolist(), result,
-                            off=off.tolist(), mu=mu, flags=flags)
+            h = [h_i + m / (sqrt(sum(v * v for v in a_i)) or 1.0)  # unit rows: mu / |a|
+                 for h_i, m, a_i in zip(h, mu.tolist(), a.tolist())] + list(h[len(mu):])
+        used = psi
+        if off:  # rows switched off: a zero row, bound -inf, psi NaN
+            G, h, psi, n = list(G), list(h), list(psi), blocks.shape[1]
+            for i in off:
+                G[i * n:(i + 1) * n] = [0.0] * n
+                h[i] = -inf
+                psi[self._psi_of[i]] = [nan] * self._hocbfs[i].relative_degree
+            used = [p for p, i in zip(values[blocks.psi], self._psi_owner) if i not in off]
+        total = sum(used)  # finite: every psi in use is (else the exact check)
+        if not known or (total - total != 0.0 and not all(map(isfinite, used))):
+            h = [nan] * len(h)  # a flag or a psi in use is not finite: no QP (NON_FINITE)
+        result = self._qp.solve_flat(G, h, u_nom)
+        return self._finish(discrete_state, t, x, theta, rows, psi, result, off=off, mu=mu)
 
-    def _finish(self, discrete_state, t, x, theta, rows, psi, result, off=(), mu=None,
-                flags=None):
+    def _finish(self, discrete_state, t, x, theta, rows, psi, result, off=(), mu=None):
         """Writes the control and diagnostics of a solved QP, or applies the policy.
 
         off: the HOCBFs whose rows were switched off (a list).
@@ -409,8 +387,7 @@ class HocbfClfController(LeafSystem):
         if self._policy == "stop":
             on = [i for i in range(nb) if i not in off]
             raise self._error(t, x, theta, status, rows.barrier_a, rows.barrier_c, on,
-                              mu=mu, flags=rows.enabled if flags is None else flags,
-                              reason=result.reason)
+                              mu=mu, flags=rows.enabled, reason=result.reason)
         layout = self.layout
         diag = np.zeros(layout.size)
         diag[layout.time] = t
