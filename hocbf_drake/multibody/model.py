@@ -182,15 +182,21 @@ class MultibodyModel:
         """The model instance to look names up in: () for the whole plant."""
         return () if self._instance_index is None else (self._instance_index,)
 
-    def _joint(self, joint):
-        if isinstance(joint, str):
-            if not self.plant.HasJointNamed(joint, *self._scope()):
-                raise ValueError(f"the plant {self.plant.get_name()!r} has no joint named "
-                                 f"{joint!r}")
-            joint = self.plant.GetJointByName(joint, *self._scope())
-        if not isinstance(joint, Joint):
+    def _named(self, value, kind, has, get, cls):
+        """value itself if a `cls`, else the plant's `kind` of that name (in the instance)."""
+        if isinstance(value, str):
+            if not has(value, *self._scope()):
+                raise ValueError(f"the plant {self.plant.get_name()!r} has no {kind} named "
+                                 f"{value!r}")
+            value = get(value, *self._scope())
+        if not isinstance(value, cls):
             raise ValueError(  # noqa: TRY004 (bad input is a ValueError here)
-                f"joint must be a joint name or a Joint, got {joint!r}")
+                f"{kind} must be a {kind} name or a {cls.__name__}, got {value!r}")
+        return value
+
+    def _joint(self, joint):
+        joint = self._named(joint, "joint", self.plant.HasJointNamed, self.plant.GetJointByName,
+                            Joint)
         if joint.num_positions() != 1 or joint.num_velocities() != 1:
             raise ValueError(f"the joint {joint.name()!r} ({joint.type_name()}) has "
                              f"{joint.num_positions()} positions; only single-dof joints "
@@ -205,15 +211,8 @@ class MultibodyModel:
                 int(np.flatnonzero(self._v_index == joint.velocity_start())[0]))
 
     def _frame(self, frame):
-        if isinstance(frame, str):
-            if not self.plant.HasFrameNamed(frame, *self._scope()):
-                raise ValueError(f"the plant {self.plant.get_name()!r} has no frame named "
-                                 f"{frame!r}")
-            frame = self.plant.GetFrameByName(frame, *self._scope())
-        if not isinstance(frame, Frame):
-            raise ValueError(  # noqa: TRY004 (bad input is a ValueError here)
-                f"frame must be a frame name or a Frame, got {frame!r}")
-        return frame
+        return self._named(frame, "frame", self.plant.HasFrameNamed, self.plant.GetFrameByName,
+                           Frame)
 
     def position(self, joint):
         """The Variable naming the position of a single-dof joint (name or Joint)."""
