@@ -14,9 +14,8 @@ from pydrake.multibody.tree import (
     RevoluteJoint,
     SpatialInertia,
 )
-from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
+from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 from pydrake.trajectories import PiecewisePolynomial, PiecewisePose
 
 from hocbf_drake import ClassK
@@ -25,6 +24,7 @@ from hocbf_drake.multibody.arms import add_iiwa14
 from hocbf_drake.multibody.motion import MovingObstacle
 from hocbf_drake.qp import QpStatus
 from hocbf_drake.systems.controller import HocbfClfController
+from tests.plant_motion import constant_input_motion
 
 P1, P2 = 2.0, 3.0
 K = [ClassK.linear(P1), ClassK.linear(P2)]
@@ -82,20 +82,8 @@ def simulate_arm(x0, u, duration):
     plant = MultibodyPlant(time_step=0.0)
     add_iiwa14(plant)
     plant.Finalize()
-    builder = DiagramBuilder()
-    builder.AddSystem(plant)
-    source = builder.AddSystem(ConstantVectorSource(u))
-    builder.Connect(source.get_output_port(), plant.get_actuation_input_port())
-    logger = LogVectorOutput(plant.get_state_output_port(), builder, publish_period=H)
-    diagram = builder.Build()
-    context = diagram.CreateDefaultContext()
-    plant.SetPositionsAndVelocities(plant.GetMyMutableContextFromRoot(context), x0)
-    simulator = Simulator(diagram, context)
-    ResetIntegratorFromFlags(simulator, "runge_kutta5", H)
-    simulator.get_mutable_integrator().set_target_accuracy(1e-11)
-    simulator.AdvanceTo(duration)
-    log = logger.FindLog(context)
-    return plant, log.sample_times(), log.data().T
+    return plant, *constant_input_motion(plant, x0, u, duration, period=H, step=H,
+                                         accuracy=1e-11)
 
 
 @pytest.fixture(scope="module")

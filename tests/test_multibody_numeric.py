@@ -14,9 +14,8 @@ from pydrake.multibody.tree import (
     SpatialInertia,
     UnitInertia,
 )
-from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
+from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from hocbf_drake import HOCBF, ClassK
 from hocbf_drake.clf import CLF
@@ -25,6 +24,7 @@ from hocbf_drake.multibody import MultibodyModel, PlantModel
 from hocbf_drake.multibody.arms import IIWA14_URDF
 from hocbf_drake.qp import QpStatus
 from hocbf_drake.systems.controller import HocbfClfController, InfeasibleQpError
+from tests.plant_motion import constant_input_motion
 from tests.test_multibody import (
     ACROBOT,
     CART_POLE,
@@ -484,20 +484,7 @@ PERIOD = 1e-3  # the log period, the finite-difference step h
 
 def simulate(plant, x0, u, duration):
     """The plant under a constant u from x0; (t, x) logged every PERIOD."""
-    builder = DiagramBuilder()
-    builder.AddSystem(plant)
-    source = builder.AddSystem(ConstantVectorSource(u))
-    builder.Connect(source.get_output_port(), plant.get_actuation_input_port())
-    logger = LogVectorOutput(plant.get_state_output_port(), builder, publish_period=PERIOD)
-    diagram = builder.Build()
-    context = diagram.CreateDefaultContext()
-    plant.SetPositionsAndVelocities(plant.GetMyMutableContextFromRoot(context), x0)
-    simulator = Simulator(diagram, context)
-    ResetIntegratorFromFlags(simulator, "runge_kutta5", STEP)
-    simulator.get_mutable_integrator().set_fixed_step_mode(True)
-    simulator.AdvanceTo(duration)
-    log = logger.FindLog(context)
-    return log.sample_times(), log.data().T
+    return constant_input_motion(plant, x0, u, duration, period=PERIOD, step=STEP)
 
 
 def acrobot_frame_barriers(mb):
