@@ -279,13 +279,13 @@ class ActiveSetQp:
                 return self._compiled(name, [*lines, f"    return (1, {a})"])
             fixed[c] = sign * value
         free = [c for c in range(n) if c not in fixed]
-        Q = np.array(self._Q)
-        Q_ff_inv = np.linalg.inv(Q[np.ix_(free, free)]).tolist() if free else []
-        coupling = (np.linalg.inv(Q[np.ix_(free, free)]) @ Q[np.ix_(free, sorted(fixed))]
-                    if free and fixed else np.zeros((len(free), len(fixed))))
+        Q, bound_cols = np.array(self._Q), sorted(fixed)
+        inverse = np.linalg.inv(Q[np.ix_(free, free)]) if free else np.zeros((0, 0))
+        Q_ff_inv = inverse.tolist()
+        coupling = (inverse @ Q[np.ix_(free, bound_cols)]).tolist() if free and fixed else []
         # y_F: the unconstrained optimum over F with z_B fixed
-        yF = [code.let(_sum([y[c]] + [_mul(float(coupling[f][b]), _sum([y[cb], -fixed[cb]]))
-                                      for b, cb in enumerate(sorted(fixed))]))
+        yF = [code.let(_sum([y[c]] + [_mul(coupling[f][b], _sum([y[cb], -fixed[cb]]))
+                                      for b, cb in enumerate(bound_cols)]))
               for f, c in enumerate(free)]
         rows = [self._row(i, G_names) for i in R]
         k = len(R)
