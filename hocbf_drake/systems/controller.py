@@ -342,8 +342,8 @@ class HocbfClfController(LeafSystem):
         values, blocks = rows.values, rows.layout
         G, h, psi = values[blocks.rows], values[blocks.bounds], values[blocks.psi]
         flags = values[blocks.enabled]
-        on = sum(flags)  # finite: every flag is (on an overflow, each is checked)
-        known = on - on == 0.0 or all(map(isfinite, flags))
+        flag_sum = sum(flags)  # finite: every flag is (on an overflow, each is checked)
+        known = flag_sum - flag_sum == 0.0 or all(map(isfinite, flags))
         off = [] if not flags or (known and min(flags) > 0.5) else [  # eq. 18 idle; NaN too
             i for i, f in zip(self._switchable, flags) if not f > 0.5]
         mu = None
