@@ -10,6 +10,13 @@ the 14 joint speed limits of Franka's datasheet (574 rows in all); linear
 class-K, the torque bound. (Without the limits the filter's pushes drive
 the wrist into its joint stop, whose force no row knows of.)
 
+A pair's row enters the QP while its spheres are within `max_distance`
+(0.2 m) of each other (distance culling: every pair's distance is computed
+each step, the rows of those in range). This keeps the guarantee of the rows
+if a pair enters with psi_1 = phidot + p1 (phi - d_safe) >= 0 (eq. 10), i.e.
+closing at less than p1 (max_distance - d_safe) = 1.9 m/s: the run reports
+the least psi_1 of the pairs as they enter (`least_psi1_at_entry`, >= 0).
+
 The simulated plant is a discrete (1 ms) Panda without contact geometry (the
 spheres are drawn, not simulated: a collision is measured, not prevented by
 contact). The nominal controller is Drake's `InverseDynamicsController`
@@ -18,11 +25,13 @@ and across it; the safety filter (`add_safety_filter`, dt = 1 ms) sits
 between it and the plant. Logged: the plant state every step, the filter's
 status per QP.
 
-Writes into --out (default figures/): arm_clutter.json (rows, sphere_rows,
-min_distance_filtered, min_distance_nominal over every simulated step,
-infeasible_qps, update_median_us (the filter's update, replayed at the
-run's own sampled states and nominal torques), real_time_factor (simulated
-time / wall time of the filtered run), reached, config) and
+Writes into --out (default figures/): arm_clutter.json (rows: every row of
+the filter, sphere_rows, rows_in_qp_median and rows_in_qp_max: the rows in
+the QP per step, least_psi1_at_entry, min_distance_filtered,
+min_distance_nominal over every simulated step, infeasible_qps,
+update_median_us (the filter's update, replayed at the run's own sampled
+states and nominal torques), real_time_factor (simulated time / wall time
+of the filtered run), config) and
 arm_clutter.png (the least distance, filtered and nominal); --meshcat shows
 the run. ::
 
@@ -68,6 +77,7 @@ class ClutterConfig:
         waypoints, waypoint_times: the nominal's joint-space targets (from
             PANDA_HOME down into the clutter on the +y side, across to -y).
         d_safe: the distance every pair keeps.
+        max_distance: a pair's row is in the QP while phi < this (None: always).
         p1, p2: linear class-K penalties of every pair.
         dt: the filter's period; time_step: the simulated plant's step.
         duration: the simulated time.
@@ -82,6 +92,7 @@ class ClutterConfig:
     )
     waypoint_times: tuple = (0.0, 1.5, 3.0)
     d_safe: float = 0.01
+    max_distance: float | None = 0.2
     p1: float = 10.0
     p2: float = 10.0
     dt: float = 0.001
@@ -97,7 +108,8 @@ def build(config, *, filtered=True, meshcat=None):
     world = tabletop_obstacles(config.obstacles)
     k = [ClassK.linear(config.p1), ClassK.linear(config.p2)]
     spheres = mb.sphere_collision_hocbfs(spheres=PANDA_LINK_SPHERES, obstacles=world,
-                                         d_safe=config.d_safe, class_k=k)
+                                         d_safe=config.d_safe, class_k=k,
+                                         max_distance=config.max_distance)
     joints = [f"panda_joint{i}" for i in range(1, 8)]
     limits = [h for j in joints for h in mb.joint_limit_hocbfs(j, class_k=k, margin=0.02)]
     limits += [h for j in joints for h in mb.joint_velocity_hocbfs(
@@ -178,7 +190,8 @@ def figure(t, d, t_nominal, d_nominal, config, path):
     FigureCanvasAgg(fig)
     ax = fig.subplots()
     ax.plot(t_nominal, d_nominal, color="0.6", label="nominal alone")
-    ax.plot(t, d, color="C0", label="safety filter (574 rows, 1 kHz)")
+    ax.plot(t, d, color="C0", label=f"safety filter (574 rows, those within "
+            f"{config.max_distance} m in the QP, 1 kHz)")
     ax.axhline(config.d_safe, color="C3", ls="--", label=f"d_safe = {config.d_safe} m")
     ax.axhline(0.0, color="k", lw=0.8)
     ax.set_xlabel("t (s)")
@@ -187,6 +200,28 @@ def figure(t, d, t_nominal, d_nominal, config, path):
     ax.legend(loc="upper right")
     fig.tight_layout()
     fig.savefig(path)
+
+
+def rows_in_range(spheres, x, config):
+    """(rows in the QP per state, least psi_1 of the pairs as they come within range).
+
+    psi_1 = phidot + p1 (phi - d_safe) (eq. 10) at the first state where a
+    pair is in range (phi <= max_distance) after one where it was not (+inf
+    if none enters).
+    """
+    model, limits = spheres.model, 28  # the joint position and speed limits
+    phi = np.array([spheres.distances(model.state_at(xk)) for xk in x])
+    if config.max_distance is None:
+        return np.full(len(x), phi.shape[1] + limits), np.inf
+    near = phi <= config.max_distance
+    entering = near[1:] & ~near[:-1]
+    least = np.inf
+    for k in np.flatnonzero(entering.any(axis=1)):
+        index = np.flatnonzero(entering[k])
+        k_rows = np.tile([config.p1, 1.0, config.p2, 1.0], (index.size, 1))
+        psi = spheres.rows_of(model.state_at(x[k + 1]), index, k_rows)[0]
+        least = min(least, float(psi[:, 1].min()))
+    return near.sum(axis=1) + limits, least
 
 
 def run_filtered(config=ClutterConfig(), meshcat=None):
@@ -214,9 +249,13 @@ def main(argv=None):
     sampled = x[np.searchsorted(t, parts["status_logger"].FindLog(context).sample_times())]
     count = min(config.replay, len(sampled))
     update = replay_updates(parts, sampled[:count], nominal[:count])
+    in_qp, least_psi1 = rows_in_range(spheres, x, config)
     result = {
         "rows": len(parts["hocbfs"]),
         "sphere_rows": len(spheres.hocbfs),
+        "rows_in_qp_median": float(np.median(in_qp)),
+        "rows_in_qp_max": int(in_qp.max()),
+        "least_psi1_at_entry": least_psi1,
         "min_distance_filtered": float(d_filtered.min()),
         "min_distance_nominal": float(d_nominal.min()),
         "qps": int(status.size),
@@ -232,8 +271,10 @@ def main(argv=None):
     figure(t, d_filtered, t_nom, d_nominal, config, args.out / "arm_clutter.png")
     (args.out / "arm_clutter.json").write_text(json.dumps(result, indent=2) + "\n")
     print(f"filtered: least distance {result['min_distance_filtered']:+.4f} m (d_safe "
-          f"{config.d_safe}), {result['qps']} QPs of {result['rows']} rows, "
-          f"{result['infeasible_qps']} infeasible; update median "
+          f"{config.d_safe}), {result['qps']} QPs of {result['rows']} rows (in the QP: median "
+          f"{result['rows_in_qp_median']:.0f}, max {result['rows_in_qp_max']}; least psi_1 of a "
+          f"pair entering {least_psi1:.2f} m/s), {result['infeasible_qps']} infeasible; "
+          "update median "
           f"{result['update_median_us']:.0f} µs; real-time factor "
           f"{result['real_time_factor']:.2f}")
     print(f"nominal alone: least distance {result['min_distance_nominal']:+.4f} m "

@@ -504,27 +504,28 @@ class ManyRowsActiveSetQp(ActiveSetQp):
         def step(G, h, z0):
             if not S:
                 z = z0
-                lam = np.zeros(0)
+                lam: list[float] = []
             else:
-                GS = G[index]
+                GS = G.take(index, axis=0)
                 P = GS @ Q_inv
-                out = _cholesky_solve((P @ GS.T).tolist(), (h[index] - GS @ z0).tolist())
-                if isinstance(out, int):
-                    return (1, out)
-                lam = np.array(out)
-                low = int(np.argmin(lam))
+                lam = _cholesky_solve((P @ GS.T).tolist(), (h.take(index) - GS @ z0).tolist())
+                if isinstance(lam, int):
+                    return (1, lam)
+                low = min(range(len(lam)), key=lam.__getitem__)
                 if lam[low] < -dtol:
                     return (2, low)
-                z = z0 + lam @ P
+                z = z0 + np.dot(lam, P)
             r = G @ z - h
-            if S and np.abs(r[index]).max() > ptol:
+            if S and abs(r.take(index)).max() > ptol:
                 return (4,)
-            clipped = np.maximum(lam, 0.0).tolist()
-            outside = r.copy()
-            outside[index] = np.inf
-            worst = int(np.argmin(outside))
-            if outside[worst] < 0.0:  # any violation of a row outside S brings it in
-                return (3, worst, lam.tolist(), float(outside[worst]), z, clipped, r)
+            clipped = [max(v, 0.0) for v in lam]
+            worst = int(r.argmin())
+            if worst in S:  # the least residual outside S, then (rows of S are within ptol)
+                outside = r.copy()
+                outside[index] = np.inf
+                worst = int(outside.argmin())
+            if r[worst] < 0.0:  # any violation of a row outside S brings it in
+                return (3, worst, lam, float(r[worst]), z, clipped, r)
             return (0, z, clipped, r)
 
         return step

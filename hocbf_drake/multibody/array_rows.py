@@ -139,10 +139,17 @@ class PlantArrayRows(PlantRows):
         self._limits = [_LimitRows(m, self._slices, starts, degree)
                         for degree, m in limits.items() if m]
         self._with_extra = [h for h in self._hocbfs if h.extra_names]
+        # the rows scaled at the end (a culled group scales its rows in range itself)
+        culled = np.zeros(self._nb, dtype=bool)
+        for g in self._groups:
+            if g.switch is not None:
+                culled[g.rows] = True
+        self._scaled_last = np.flatnonzero(~culled) if culled.any() else None
 
     def __call__(self, x, t, theta, k, inputs=None):
         nb, q = self._nb, self._q
         a, c = np.zeros((nb, q)), np.zeros(nb)
+        G, h = np.zeros((nb, q)), np.zeros(nb)
         psi = np.empty(self.psi_owner.size)
         on = np.ones(self.switchable.size)
         extra = []
@@ -151,7 +158,7 @@ class PlantArrayRows(PlantRows):
                 state = self._state(x, t, theta, inputs)
                 k = np.asarray(k, dtype=float)
                 for g in self._groups:
-                    self._group_rows(g, state, k, a, c, psi, on)
+                    self._group_rows(g, state, k, a, c, psi, on, G, h)
                 for rows in self._limits:
                     rows.write(state, k, a, c, psi)
                 for i, h, start, switch in self._singles:
@@ -166,15 +173,20 @@ class PlantArrayRows(PlantRows):
                 for h in self._with_extra:
                     extra.extend(h.extra_at(state))
             except (OverflowError, ZeroDivisionError):  # no finite row: NON_FINITE
-                a[:], c[:], psi[:] = np.nan, np.nan, np.nan
+                a[:], c[:], psi[:], G[:], h[:] = np.nan, np.nan, np.nan, np.nan, np.nan
                 extra = [np.nan] * len(self.extra_names)
-            G, h = _unit_rows(a, c)
+            rest = self._scaled_last
+            if rest is None:
+                G, h = _unit_rows(a, c)
+            elif rest.size:
+                G[rest], h[rest] = _unit_rows(a.take(rest, axis=0), c.take(rest))
         return RowArrays(self.layout, G=G, h=h, psi=psi, enabled=on, barrier_a=a,
                          barrier_c=c, extra=np.array(extra, dtype=float))
 
     @staticmethod
-    def _group_rows(g, state, k, a, c, psi, on):
-        """Writes one group's rows (and psi, enabled flags) into the arrays."""
+    def _group_rows(g, state, k, a, c, psi, on, G, h):
+        """Writes one group's rows (and psi, enabled flags) into the arrays; a culled group
+        its unit rows G, h too (of its pairs in range: the others stay zero rows)."""
         group = g.group
         if g.switch is None:  # every pair in the QP
             psi_g, a_g, c_g = group.rows_at(state, k[g.k], index=None if g.all else g.index)
@@ -183,16 +195,18 @@ class PlantArrayRows(PlantRows):
             return
         where = group.enabled_at(state)
         if not g.all:
-            where = where[g.index]
+            where = where.take(g.index)
         on[g.switch] = where
-        local = np.flatnonzero(where)  # the members in range; the rest stay zero rows
-        pairs = local if g.all else g.index[local]
-        psi_g, a_g, c_g = group.rows_of(state, pairs, k[g.k[local]])
-        rows = g.rows[local] if not isinstance(g.rows, slice) else g.rows.start + local
+        local = where.nonzero()[0]  # the members in range; the rest stay zero rows
+        pairs = local if g.all else g.index.take(local)
+        psi_g, a_g, c_g = group.rows_of(state, pairs, k.take(g.k.take(local, axis=0)))
+        rows = g.rows.start + local if isinstance(g.rows, slice) else g.rows.take(local)
         a[rows], c[rows] = a_g, c_g
-        psi_all = np.full(2 * where.size, np.nan)
-        psi_all[2 * local], psi_all[2 * local + 1] = psi_g[:, 0], psi_g[:, 1]
-        psi[g.psi] = psi_all
+        G[rows], h[rows] = _unit_rows(a_g, c_g)
+        psi_all = np.empty((where.size, 2))
+        psi_all.fill(np.nan)
+        psi_all[local] = psi_g
+        psi[g.psi] = psi_all.reshape(-1)
 
 
 def _unit_rows(a, c):

@@ -46,6 +46,7 @@ from pydrake.multibody.tree import (
 )
 from pydrake.symbolic import Variable
 from pydrake.systems.framework import Context, Diagram
+from scipy.linalg.lapack import dposv
 
 from hocbf_drake.aliases import ParameterValues, VariableArray, Vector, Vectors
 from hocbf_drake.model import ModelBase
@@ -151,7 +152,8 @@ class PlantModel(ModelBase):
         if x.size != self.num_states:
             raise ValueError(f"the state has {self.num_states} entries, got {x.size}: "
                              f"{x.tolist()}")
-        if not (np.isfinite(x).all() and np.isfinite(theta).all()):
+        total = x.dot(x) + theta.dot(theta)  # finite where every entry is (unless it overflows)
+        if not total - total == 0.0 and not (np.isfinite(x).all() and np.isfinite(theta).all()):
             raise ValueError(f"the state x={x.tolist()} or the parameters {theta.tolist()} "
                              "are not finite")
         return self._state_type(self, x, float(t), theta)
@@ -274,10 +276,14 @@ class PlantState:
     def _solve(M, tau, B):
         """(M^-1 tau, M^-1 B, M) (M symmetric positive definite).
 
-        LAPACK's LU costs a third of scipy's Cholesky wrappers on 7 x 7 (their
-        Python checks, not the arithmetic).
+        LAPACK's Cholesky solve (dposv) called as it is: on 7 x 7 the Python
+        checks of numpy's and scipy's solvers cost several times the arithmetic.
         """
-        solved = np.linalg.solve(M, np.column_stack([tau, B]))
+        rhs = np.empty((M.shape[0], 1 + B.shape[1]))
+        rhs[:, 0], rhs[:, 1:] = tau, B
+        _, solved, info = dposv(M, rhs)
+        if info != 0:  # not positive definite in floating point: LU, or its error
+            solved = np.linalg.solve(M, rhs)
         return solved[:, 0], solved[:, 1:], M
 
     def actuation(self):

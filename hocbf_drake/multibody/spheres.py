@@ -156,10 +156,18 @@ class SphereCollision:
             ib.append(b)
         self.pairs = pairs
         self._kind_blocks = kind_blocks
+        # every block of pairs, self pairs last, and where each starts (then the end)
+        self._blocks = kind_blocks + ([("self", slice(self._self_start, len(pairs)), None)]
+                                      if self_pairs else [])
+        self._block_starts = np.array([b.start for _, b, _ in self._blocks] + [len(pairs)])
         self._ia, self._ib = np.array(ia, dtype=int), np.array(ib, dtype=int)
         self._self_a, self._self_b = self._ia[self._self_start:], self._ib[self._self_start:]
+        # per pair the radii to subtract from the centres' distance: r_a + r_b of two spheres
         self._r_pair = radii[self._ia] + np.where(self._ib >= 0, radii[np.maximum(self._ib, 0)],
                                                   0.0)
+        for kind, block, data in kind_blocks:
+            if kind == "sphere":
+                self._r_pair[block] += np.repeat(data[1].ravel(), len(radii))
         self._pair_R = self._pair_rotations()
         link_index = np.repeat(np.arange(len(self._frames)),
                                [len(range(len(self._links))[at]) for _, _, at in self._frames])
@@ -167,8 +175,6 @@ class SphereCollision:
         self._pair_links = (np.left_shift(1, link_index[self._ia])
                             | np.where(self._ib >= 0, np.left_shift(1, link_index[
                                 np.maximum(self._ib, 0)]), 0))
-        self._ib_or_0 = np.maximum(self._ib, 0)
-        self._b_moves = (self._ib >= 0).astype(float)
         self._name = name
         switchable = max_distance is not None
         self.hocbfs = [SpherePairHOCBF(self, i, class_k=class_k, name=f"{name}[{a}|{b}]",
@@ -356,11 +362,14 @@ class SphereCollision:
     # -- per state ----------------------------------------------------------------------
     # Arrays are laid out by coordinate (3 x S, 3 x O x S): numpy's cost here is per call,
     # and a sum over a trailing axis of 3 costs more than three products of long arrays.
+    # Gathers are `take`: a fancy index beside a slice costs several times more.
     def _spheres_at(self, state, links=None):
-        """(C, cdot, cddot_0, J, Jdot v, J M^-1 B) of the robot spheres, cached per state.
+        """(C, cdot, cddot_0, J, Jdot v, J M^-1 B, K) of the robot spheres, cached per state.
 
         C, cdot, cddot_0 = J vdot_0 + Jdot v and Jdot v are 3 x S; J is 3 x S x nv;
         J M^-1 B is S x 3 x q (the layout of a batched product n^T J M^-1 B).
+        K (S x 3 x (2 + q)) holds per sphere and axis (cdot, cddot_0, J M^-1 B):
+        cdot, cddot_0 and J M^-1 B are views of it.
         links: the links (indices) whose spheres are needed (default all): the
         Jacobians of the others are not computed (zero here) until asked for.
         """
@@ -368,7 +377,7 @@ class SphereCollision:
         entry = state.cache.get(key)
         if entry is None:
             S, nv = len(self._links), self.model.num_velocities
-            entry = state.cache[key] = [np.zeros((S, 3, nv)), np.zeros((3, S)),
+            entry = state.cache[key] = [np.zeros((S, 3, nv)), np.zeros((S, 3)),
                                         np.zeros(len(self._frames), dtype=bool), None]
         J, Jdv, done, out = entry
         todo = [i for i in (range(len(self._frames)) if links is None else links)
@@ -381,16 +390,17 @@ class SphereCollision:
                 J[at] = plant.CalcJacobianTranslationalVelocity(
                     context, JacobianWrtVariable.kV, frame, P, world, world)[:, columns].reshape(
                     -1, 3, nv)
-                Jdv[:, at] = plant.CalcBiasTranslationalAcceleration(
-                    context, JacobianWrtVariable.kV, frame, P, world, world)
+                Jdv[at] = plant.CalcBiasTranslationalAcceleration(
+                    context, JacobianWrtVariable.kV, frame, P, world, world).T
                 done[i] = True
             S = J.shape[0]
-            J2 = J.reshape(3 * S, nv)
-            cdot = (J2 @ state.v).reshape(S, 3).T
-            cddot0 = (J2 @ state.vdot_drift).reshape(S, 3).T + Jdv
-            JMB = (J2 @ state.Minv_B).reshape(S, 3, -1)
-            out = entry[3] = (self._centres(state), cdot, cddot0, J.transpose(1, 0, 2), Jdv,
-                              JMB)
+            # one product: every sphere's (J v, J vdot_0, J M^-1 B); cddot_0 adds Jdot v
+            K = J.reshape(3 * S, nv) @ np.column_stack((state.v, state.vdot_drift,
+                                                        state.Minv_B))
+            K[:, 1] += Jdv.reshape(-1)
+            K = K.reshape(S, 3, -1)
+            out = entry[3] = (self._centres(state), K[:, :, 0].T, K[:, :, 1].T,
+                              J.transpose(1, 0, 2), Jdv.T, K[:, :, 2:], K)
         return out
 
     def _centres(self, state):
@@ -416,37 +426,62 @@ class SphereCollision:
         key = ("sphere pairs", id(self))
         if key in state.cache:
             return state.cache[key]
-        C = self._centres(state)
+        phi = self._distances(state)
         N = len(self.pairs)
-        phi, n, inv = np.empty(N), np.empty((3, N)), np.empty(N)
+        n, inv = np.empty((3, N)), np.empty(N)
         mask = np.ones((3, N), dtype=bool)
-        for kind, block, data in self._kind_blocks:
-            out = getattr(self, f"_{kind}")(C, data)
-            phi[block], inv[block] = out[0].ravel(), np.ravel(out[2])
-            n[:, block] = out[1].reshape(3, -1)
-            if out[3] is not None:
-                mask[:, block] = out[3].reshape(3, -1)
-        if self._self_a.size:
-            block = slice(self._self_start, N)
-            d = C[:, self._self_a] - C[:, self._self_b]
-            dist = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-            n[:, block] = d / dist
-            phi[block] = dist - self._r_pair[block]
-            inv[block] = 1.0 / dist
+        for kind, block, data in self._blocks:
+            if kind in ("sphere", "self"):
+                d, dist = state.cache[("sphere offsets", kind, id(self))]
+                n[:, block] = (d / dist).reshape(3, -1)
+                inv[block] = (1.0 / dist).ravel()
+            elif kind == "half_space":
+                n[:, block] = data[2].reshape(3, -1)
+                inv[block] = 0.0
+            else:
+                _, n_b, inv_b, mask_b = self._clamped_at(state)
+                n[:, block] = n_b.reshape(3, -1)
+                inv[block] = inv_b.ravel()
+                mask[:, block] = mask_b.reshape(3, -1)
         state.cache[key] = (phi, n, inv, mask)
         return state.cache[key]
 
-    def _sphere(self, C, data):
-        """Against fixed spheres, O x S: phi, n (3 x O x S), inv (exact)."""
-        o, r = data
-        d = C[:, None, :] - o
-        dist = np.sqrt(np.einsum("ios,ios->os", d, d))
-        return dist - r - self._radii, d / dist, 1.0 / dist, None
+    def _distances(self, state):
+        """phi of every pair (N), cached per state, with the offsets c_a - c_b of the sphere
+        and self pairs (3 x O x S and 3 x M) and their lengths, which the normals reuse."""
+        cache = state.cache
+        key = ("sphere distances", id(self))
+        phi = cache.get(key)
+        if phi is not None:
+            return phi
+        C = self._centres(state)
+        phi = cache[key] = np.empty(len(self.pairs))
+        for kind, block, data in self._blocks:
+            r = self._r_pair[block]
+            if kind == "sphere":  # against obstacle spheres: |c - o| - r_o - r_s
+                d = C[:, None, :] - data[0]
+                dist = np.sqrt(np.einsum("ios,ios->os", d, d))
+            elif kind == "self":  # |c_a - c_b| - r_a - r_b
+                d = C.take(self._self_a, axis=1) - C.take(self._self_b, axis=1)
+                dist = np.sqrt(np.einsum("ip,ip->p", d, d))
+            elif kind == "half_space":  # n . c - n . p - r
+                np.subtract(data[0] @ C - data[1], r.reshape(-1, C.shape[1]),
+                            out=phi[block].reshape(-1, C.shape[1]))
+                continue
+            else:  # boxes and capsules
+                phi[block] = self._clamped_at(state)[0].ravel()
+                continue
+            cache[("sphere offsets", kind, id(self))] = (d, dist)
+            np.subtract(dist, r.reshape(dist.shape), out=phi[block].reshape(dist.shape))
+        return phi
 
-    def _half_space(self, C, data):
-        """Against half-spaces, H x S: phi = n . (c - p) - r, kappa 0 (exact)."""
-        normal, offset, n = data
-        return normal @ C - offset - self._radii, n, 0.0, None
+    def _clamped_at(self, state):
+        """`_clamped` of every box and capsule, cached per state."""
+        key = ("sphere clamped", id(self))
+        if key not in state.cache:
+            data = next(data for kind, _, data in self._kind_blocks if kind == "clamped")
+            state.cache[key] = self._clamped(self._centres(state), data)
+        return state.cache[key]
 
     def _clamped(self, C, data):
         """Against boxes and capsules, B x S: the distance to the clamped centre (module doc)."""
@@ -471,6 +506,33 @@ class SphereCollision:
         phi = np.where(outside, dist, -depth[face, columns]) - radius - self._radii
         return phi, R @ n_local, np.where(outside, 1.0 / safe, 0.0), clamped
 
+    def _normals_of(self, state, pick):
+        """(n, inv, mask) of the pairs `pick` (ascending) alone, as `_geometry` has them but
+        pair-major: n P x 3, inv P, mask P x 3 (None where no pair has a box or capsule)."""
+        self._distances(state)  # the offsets
+        P = pick.size
+        n, inv = np.empty((P, 3)), np.empty(P)
+        mask = None if self._pair_R is None else np.ones((P, 3), dtype=bool)
+        cuts = pick.searchsorted(self._block_starts).tolist()  # each block's part of pick
+        for (kind, block, data), lo, hi in zip(self._blocks, cuts[:-1], cuts[1:], strict=True):
+            if lo == hi:
+                continue
+            local = pick[lo:hi] - block.start
+            if kind in ("sphere", "self"):
+                d, dist = state.cache[("sphere offsets", kind, id(self))]
+                dist = dist.reshape(-1).take(local)
+                n[lo:hi] = (d.reshape(3, -1).take(local, axis=1) / dist).T
+                inv[lo:hi] = 1.0 / dist
+            elif kind == "half_space":
+                n[lo:hi] = data[0].take(local // len(self._links), axis=0)
+                inv[lo:hi] = 0.0
+            else:  # boxes and capsules: the block computed whole, then gathered
+                _, n_b, inv_b, mask_b = self._clamped_at(state)
+                n[lo:hi] = n_b.reshape(3, -1).take(local, axis=1).T
+                inv[lo:hi] = inv_b.reshape(-1).take(local)
+                mask[lo:hi] = mask_b.reshape(3, -1).take(local, axis=1).T
+        return n, inv, mask
+
     def _rates(self, state):
         """(phidot, kappa) of every pair, cached per state."""
         key = ("sphere rates", id(self))
@@ -478,9 +540,9 @@ class SphereCollision:
             return state.cache[key]
         _, n, inv, mask = self._geometry(state)
         cdot = self._spheres_at(state)[1]
-        w = cdot[:, self._ia]
+        w = cdot.take(self._ia, axis=1)
         if self._self_a.size:
-            w[:, self._self_start:] -= cdot[:, self._self_b]
+            w[:, self._self_start:] -= cdot.take(self._self_b, axis=1)
         phidot = np.einsum("ip,ip->p", n, w)
         if self._pair_R is None:  # every pair's P is the identity, or kappa 0 (half-spaces)
             across = np.einsum("ip,ip->p", w, w)
@@ -492,7 +554,7 @@ class SphereCollision:
 
     def _links_of(self, pick):
         """The links (indices) of the spheres of the pairs `pick`."""
-        bits = int(np.bitwise_or.reduce(self._pair_links[pick]))
+        bits = int(np.bitwise_or.reduce(self._pair_links.take(pick)))
         return [i for i in range(len(self._frames)) if bits >> i & 1]
 
     def rows_at(self, state: PlantState, k: np.ndarray, where: np.ndarray | None = None,
@@ -521,7 +583,7 @@ class SphereCollision:
             at = slice(None) if where is None else where
             psi[at], a[at], c[at] = self.rows_of(state, pick, k[at])
             return psi, a, c
-        _, _, cddot0, _, _, JMB = self._spheres_at(state)
+        _, _, cddot0, _, _, JMB, _ = self._spheres_at(state)
         phi, n, _, _ = self._geometry(state)
         phidot, kappa = self._rates(state)
         S, q = cddot0.shape[1], JMB.shape[2]
@@ -535,45 +597,54 @@ class SphereCollision:
         if obstacles < N:  # self pairs: both spheres move
             ia, ib = self._self_a, self._self_b
             nb = n[:, obstacles:]
-            phiddot0[obstacles:] = np.einsum("ip,ip->p", nb, cddot0[:, ia] - cddot0[:, ib])
-            a[obstacles:] = (nb.T[:, None, :] @ (JMB[ia] - JMB[ib]))[:, 0, :]
+            phiddot0[obstacles:] = np.einsum("ip,ip->p", nb, cddot0.take(ia, axis=1)
+                                             - cddot0.take(ib, axis=1))
+            a[obstacles:] = (nb.T[:, None, :] @ (JMB.take(ia, axis=0)
+                                                 - JMB.take(ib, axis=0)))[:, 0, :]
         psi, c = self._chain(phi, phidot, phiddot0 + kappa, k)
         return psi, a, c
 
     def rows_of(self, state: PlantState, pick: Sequence[int] | np.ndarray,
                 k: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(psi, a, c) of the pairs `pick` alone (indices: the pairs in range, say), each
-        row as `rows_at` gives it; only their links' Jacobians are computed.
+        row as `rows_at` gives it; only these pairs' normals and their links' Jacobians
+        are computed.
 
-        Per sphere its cdot, cddot_0 and J M^-1 B are one row of a stacked array,
-        so each pair takes one gather per side (a few numpy calls for any count).
+        Per sphere and axis its cdot, cddot_0 and J M^-1 B are one row of K
+        (`_spheres_at`), so a pair takes one gather per side and one product
+        with its normal gives phidot, n . cddot_0 and the row's a together.
         """
-        links = self._links_of(pick) if len(pick) else []
-        C, cdot, cddot0, _, _, JMB = self._spheres_at(state, links)
-        phi, n, inv, mask = self._geometry(state)
-        S = C.shape[1]
-        stacked = np.concatenate([cdot.T, cddot0.T, JMB.reshape(S, -1)], axis=1)
-        ia, ib = self._ia[pick], self._ib_or_0[pick]
-        rel = stacked[ia] - stacked[ib] * self._b_moves[pick][:, None]  # side a less side b
-        nb = n[:, pick].T
-        w, acc = rel[:, :3], rel[:, 3:6]
-        phidot = np.einsum("pi,pi->p", nb, w)
-        if self._pair_R is None:  # P: all axes (spheres), or kappa 0 (half-spaces: inv 0)
+        pick = np.asarray(pick, dtype=int)
+        if pick.size > 1 and (pick[1:] < pick[:-1]).any():  # computed in ascending order
+            order = np.argsort(pick)
+            psi, a, c = self.rows_of(state, pick[order], np.asarray(k)[order])
+            back = np.argsort(order)
+            return psi[back], a[back], c[back]
+        links = self._links_of(pick) if pick.size else []
+        K = self._spheres_at(state, links)[6]
+        n, inv, mask = self._normals_of(state, pick)
+        rel = K.take(self._ia.take(pick), axis=0)  # P x 3 x (2 + q): side a ...
+        if pick.size and pick[-1] >= self._self_start:  # ... less side b where it moves
+            first = int(np.searchsorted(pick, self._self_start))
+            rel[first:] -= K.take(self._ib.take(pick[first:]), axis=0)
+        projected = np.einsum("pi,pij->pj", n, rel)  # (phidot, n . cddot_0, a) per pair
+        w = rel[:, :, 0]
+        if mask is None:  # P: all axes (spheres), or kappa 0 (half-spaces: inv 0)
             across = np.einsum("pi,pi->p", w, w)
         else:
-            local = np.einsum("pji,pj->pi", self._pair_R[pick], w) * mask[:, pick].T
+            local = np.einsum("pji,pj->pi", self._pair_R.take(pick, axis=0), w) * mask
             across = np.einsum("pi,pi->p", local, local)
-        phiddot0 = np.einsum("pi,pi->p", nb, acc) + (across - phidot * phidot) * inv[pick]
-        a = np.einsum("pi,piq->pq", nb, rel[:, 6:].reshape(len(pick), 3, -1))
-        psi, c = self._chain(phi[pick], phidot, phiddot0, k)
-        return psi, a, c
+        phidot = projected[:, 0]
+        phiddot0 = projected[:, 1] + (across - phidot * phidot) * inv
+        psi, c = self._chain(self._distances(state).take(pick), phidot, phiddot0, k)
+        return psi, projected[:, 2:], c
 
     def _chain(self, phi, phidot, phiddot0, k):
         """(psi, c) of the rows from phi, its rate and phiddot at u = 0 (eq. 10, 18)."""
         b = phi - self._d_safe
         psi = np.empty((b.size, 2))
         psi[:, 0] = b
-        if not (k[:, 1] != 1.0).any() and not (k[:, 3] != 1.0).any():  # linear: p s
+        if (k[:, 1::2] == 1.0).all():  # linear: p s
             p1 = k[:, 0]
             psi1 = psi[:, 1]
             np.multiply(p1, b, out=psi1)
@@ -588,14 +659,14 @@ class SphereCollision:
         """Per pair, whether its row is in the QP (phi <= max_distance; all without one)."""
         if self._max_distance is None:
             return np.ones(len(self.pairs), dtype=bool)
-        return self._geometry(state)[0] <= self._max_distance
+        return self._distances(state) <= self._max_distance
 
     def pair_kinematics(self, state: PlantState,
                         i: int) -> tuple[float, np.ndarray, float] | None:
         """(b, J_b, Jdot_b v) of pair i (None when switched off): one pair's PlantHOCBF row."""
         if self._max_distance is not None and not self.enabled_at(state)[i]:
             return None
-        _, _, _, J, Jdv, _ = self._spheres_at(state)
+        _, _, _, J, Jdv, _, _ = self._spheres_at(state)
         phi, n, _, _ = self._geometry(state)
         kappa = self._rates(state)[1][i:i + 1]
         a, b = self._ia[i], self._ib[i]
@@ -607,15 +678,15 @@ class SphereCollision:
         def value(state):
             if self._max_distance is not None and not self.enabled_at(state)[i]:
                 return None
-            return float(self._geometry(state)[0][i]) - self._d_safe
+            return float(self._distances(state)[i]) - self._d_safe
         return value
 
     def distances(self, state: PlantState) -> np.ndarray:
         """phi of every pair at a PlantState (m), in row order."""
-        return self._geometry(state)[0].copy()
+        return self._distances(state).copy()
 
     def least_distances(self, states: Vectors) -> np.ndarray:
         """The least phi over every pair at each model state (m), in range or not."""
         model = self.model
-        return np.array([self._geometry(model.state_at(x))[0].min(initial=np.inf)
+        return np.array([self._distances(model.state_at(x)).min(initial=np.inf)
                          for x in np.asarray(states, dtype=float)])

@@ -581,7 +581,6 @@ class HocbfClfController(LeafSystem):
     def _step_arrays(self, x, t, theta, rows, u_nom, strict):
         """`_step` for a row source of arrays (hundreds of rows): the same steps in numpy."""
         G, h, psi, flags = rows.G, rows.h, rows.psi, rows.enabled
-        known = bool(np.isfinite(flags).all())
         on = flags > 0.5  # eq. 18 idle where not (NaN too)
         off = None
         used = psi
@@ -589,10 +588,13 @@ class HocbfClfController(LeafSystem):
             off = np.zeros(self._num_barriers, dtype=bool)
             off[self._rows.switchable] = ~on
             h[off] = -inf
-            psi_off = off[self._rows.psi_owner]
+            psi_off = off.take(self._rows.psi_owner)
             used = psi[~psi_off]
             psi[psi_off] = nan
-        if not (known and np.isfinite(used).all()):
+        # a dot product is finite where every term is (unless it overflows: then each)
+        total = flags.dot(flags) + used.dot(used)
+        if not total - total == 0.0 and not (np.isfinite(flags).all()
+                                             and np.isfinite(used).all()):
             h = np.full(h.shape, nan)  # a flag or a psi in use is not finite: no QP
         result = self._qp.solve_arrays(G, h, u_nom)
         return self._finish(t, x, theta, rows, psi, result, off=off, strict=strict)
