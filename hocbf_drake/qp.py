@@ -444,9 +444,7 @@ class HocbfClfQp:
         rows, bounds = np.asarray(rows, dtype=float), np.asarray(bounds, dtype=float)
         self._given = (rows, bounds)
         self._arrays_stale = self._stale = True
-        total = rows.sum()  # finite where every entry is (unless it overflows): else each
-        if not (total - total == 0.0 and bounds.max(initial=-inf) < inf) and not (
-                np.isfinite(rows).all() and (bounds < inf).all()):  # NaN fails too
+        if not (np.isfinite(rows).all() and (bounds < inf).all()):  # NaN fails too
             return self._failed(QpStatus.NON_FINITE, "a row is not finite")
         failed = self._set_nominal(u_nominal)
         if failed is not None:

@@ -36,27 +36,47 @@ def test_the_filter_keeps_the_distance_and_the_nominal_collides(clutter):
     spheres = clutter["parts"]["spheres"]
     # the least distance over every 1 ms plant step, from the spheres' positions recomputed
     # here with Drake's kinematics (not the rows): the summary's figure
-    plant = clutter["parts"]["plant"]
-    context = plant.CreateDefaultContext()
-    world = clutter["module"].tabletop_obstacles(config.obstacles)
-    centres = np.array([o[2] for o in world[:-1]])
-    radii = np.array([o[1].radius() for o in world[:-1]])
-    least = np.inf
-    for xk in clutter["x"][::5]:
-        plant.SetPositions(context, xk[:7])
-        for link, entries in clutter["module"].PANDA_LINK_SPHERES.items():
-            frame = plant.GetFrameByName(link)
-            for centre, r in entries:
-                c = plant.CalcPointsPositions(context, frame, np.array(centre),
-                                              plant.world_frame()).ravel()
-                gaps = np.linalg.norm(centres - c, axis=1) - radii - r
-                least = min(least, gaps.min(), c[2] - 0.1 - r)
+    gaps = pair_gaps(clutter)
+    least = gaps.min()
     assert least >= summary["min_distance_filtered"] - 1e-12
+    # the rows in the QP at those steps: the pairs within max_distance and the 28 limits
+    counted = clutter["module"].rows_in_range(spheres, clutter["x"][::5], config)[0]
+    assert np.array_equal(counted, 28 + (gaps <= config.max_distance).sum(axis=1))
     assert least <= summary["min_distance_filtered"] + 0.01  # every 5th step: close to it
     assert summary["min_distance_filtered"] == pytest.approx(
         spheres.least_distances(clutter["x"]).min(), abs=1e-12)
     assert summary["min_distance_filtered"] >= config.d_safe - 1e-3
     assert summary["min_distance_nominal"] < 0.0  # the nominal alone runs into the spheres
+
+
+def pair_gaps(clutter):
+    """Every 5th step: the distance of each robot sphere to each obstacle sphere and to the
+    table (steps x pairs), from Drake's sphere centres, not the module's rows."""
+    plant, world = clutter["parts"]["plant"], clutter["module"].tabletop_obstacles(25)
+    context = plant.CreateDefaultContext()
+    centres = np.array([o[2] for o in world[:-1]])
+    radii = np.array([o[1].radius() for o in world[:-1]])
+    out = []
+    for xk in clutter["x"][::5]:
+        plant.SetPositions(context, xk[:7])
+        gaps = []
+        for link, entries in clutter["module"].PANDA_LINK_SPHERES.items():
+            frame = plant.GetFrameByName(link)
+            for centre, r in entries:
+                c = plant.CalcPointsPositions(context, frame, np.array(centre),
+                                              plant.world_frame()).ravel()
+                gaps += [*(np.linalg.norm(centres - c, axis=1) - radii - r), c[2] - 0.1 - r]
+        out.append(gaps)
+    return np.array(out)
+
+
+def test_culling_keeps_the_guarantee_of_the_rows(clutter):
+    """A pair enters the QP with psi_1 >= 0 (closing slower than p1 (max_distance - d_safe)),
+    and the run's rows in the QP are fewer than all."""
+    summary = clutter["json"]
+    assert summary["config"]["max_distance"] == 0.2
+    assert 0.0 <= summary["least_psi1_at_entry"] < 10.0 * (0.2 - 0.01)
+    assert 28 < summary["rows_in_qp_median"] <= summary["rows_in_qp_max"] < summary["rows"]
 
 
 def test_the_filter_acts_and_the_arm_moves_into_the_clutter(clutter):

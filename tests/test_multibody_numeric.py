@@ -23,6 +23,7 @@ from hocbf_drake.clf import CLF
 from hocbf_drake.diagrams import add_safety_filter
 from hocbf_drake.model import ControlAffineModel
 from hocbf_drake.multibody import MultibodyModel, PlantModel
+from hocbf_drake.multibody.numeric import PlantState
 from hocbf_drake.multibody.arms import IIWA14_URDF
 from hocbf_drake.qp import QpStatus
 from hocbf_drake.systems.controller import HocbfClfController, InfeasibleQpError
@@ -875,3 +876,29 @@ def test_a_non_finite_state_is_reported_not_fatal(route):
             Simulator(controller, context).Initialize()
     for h in hocbfs:
         assert not np.isfinite(h.evaluate(x).c), h.name
+
+
+def test_a_state_is_refused_by_name_when_not_finite_and_taken_when_huge():
+    """The finite check's fast path (a dot product) overflows on huge finite entries: those
+    are taken (checked entry by entry); NaN and inf are refused, naming the state."""
+    model = MultibodyModel(plant=parsed_plant(ACROBOT)).model
+    state = model.state_at([1e200, 0.2, 0.3, 0.4])
+    assert state.q[0] == 1e200
+    for bad in (np.nan, np.inf):
+        with pytest.raises(ValueError, match=r"the state x=\[0.1, .*\] or the parameters"):
+            model.state_at([0.1, bad, 0.3, 0.4])
+
+
+def test_the_mass_solve_equals_lu_and_takes_lu_where_cholesky_fails():
+    """PlantState._solve: LAPACK's Cholesky (dposv) on a mass matrix, numpy's LU where M is
+    not positive definite in floating point; both against numpy.linalg.solve."""
+    rng = np.random.default_rng(0)
+    B = rng.normal(size=(4, 2))
+    tau = rng.normal(size=4)
+    A = rng.normal(size=(4, 4))
+    for M in (A @ A.T + 4.0 * np.eye(4), np.diag([2.0, -1.0, 3.0, 1.0]) + 0.1):  # SPD; not
+        vdot, Minv_B, same = PlantState._solve(M, tau, B)
+        expected = np.linalg.solve(M, np.column_stack([tau, B]))
+        np.testing.assert_allclose(vdot, expected[:, 0], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(Minv_B, expected[:, 1:], rtol=1e-12, atol=1e-12)
+        assert same is M

@@ -269,6 +269,82 @@ def test_culling_keeps_only_the_pairs_in_range_and_solves_their_qp():
     assert np.sum([d.active[n] for n in names]) >= 2 and np.abs(u - u_nom).max() > 1.0
 
 
+# Every kind of obstacle near the arm, for the culling and the rows of a few pairs.
+CULL_WORLD = [*SPHERES, ("table", HalfSpace(), (0.0, 0.0, Z_TABLE)),
+              ("box", Box(*(2 * BOX_HALF)), RigidTransform(TILT, BOX_CENTRE)),
+              ("capsule", Capsule(0.04, 0.3), RigidTransform(TILT, [0.2, 0.35, 0.5]))]
+
+
+def brute_force_distances(plant, x, pairs):
+    """phi of each pair (sphere name, obstacle or sphere name), one at a time: the sphere
+    centres from Drake's kinematics, each shape's own formula (boxes from outside)."""
+    names = [f"{link}:{j}" for link, e in PANDA_LINK_SPHERES.items() for j in range(len(e))]
+    C = centres_along(plant, [x])[0]
+    shapes = {name: (shape, pose) for name, shape, pose in CULL_WORLD}
+    out = []
+    for a, b in pairs:
+        c, r = C[names.index(a)], RADII[names.index(a)]
+        if b in names:
+            out.append(np.linalg.norm(c - C[names.index(b)]) - r - RADII[names.index(b)])
+            continue
+        shape, pose = shapes[b]
+        if isinstance(shape, Sphere):
+            out.append(np.linalg.norm(c - np.array(pose)) - shape.radius() - r)
+        elif isinstance(shape, HalfSpace):
+            out.append(c[2] - Z_TABLE - r)
+        elif isinstance(shape, Box):
+            out.append(box_distance(c[None], BOX_CENTRE, BOX_HALF, R_TILT)[0] - r)
+        else:
+            out.append(capsule_distance(c[None], np.array([0.2, 0.35, 0.5]), 0.15, R_TILT)[0]
+                       - 0.04 - r)
+    return np.array(out)
+
+
+def test_the_culled_pairs_are_exactly_those_at_max_distance_or_beyond_by_brute_force():
+    mb, plant = panda()
+    culled = mb.sphere_collision_hocbfs(spheres=PANDA_LINK_SPHERES, obstacles=CULL_WORLD,
+                                        d_safe=0.0, class_k=K, max_distance=0.2,
+                                        self_collision=True)
+    controller = HocbfClfController(model=mb.model, hocbfs=culled.hocbfs, dt=1e-3,
+                                    use_nominal_control=True, check_initial_state=False)
+    names = [h.name for h in culled.hocbfs]
+    kinds = np.array([b in {n for n, _, _ in CULL_WORLD} for _, b in culled.pairs])
+    for seed in range(4):
+        x = state_near_home(seed, spread=0.4)
+        phi = brute_force_distances(plant, x, culled.pairs)
+        assert np.abs(phi - 0.2).min() > 1e-9  # "< 0.2" and "<= 0.2" are the same set here
+        near = phi < 0.2
+        assert 0 < near[kinds].sum() and 0 < near[~kinds].sum()  # obstacles and self pairs
+        state = mb.model.state_at(x)
+        assert np.array_equal(culled.enabled_at(state), near)
+        outside = ~np.array([b == "box" for _, b in culled.pairs]) | (phi > -RADII.min())
+        np.testing.assert_allclose(culled.distances(state)[outside], phi[outside], rtol=0.0,
+                                   atol=1e-12)
+        _, d = filter_update(controller, x, np.zeros(7))
+        margins = np.array([d.margin[n] for n in names])
+        assert np.array_equal(np.isfinite(margins), near)  # in the QP exactly when near
+
+
+def test_rows_of_a_few_pairs_equal_the_rows_of_all_pairs():
+    mb, _ = panda()
+    spheres = mb.sphere_collision_hocbfs(spheres=PANDA_LINK_SPHERES, obstacles=CULL_WORLD,
+                                         d_safe=0.01, class_k=K, self_collision=True)
+    N = len(spheres.pairs)
+    k = np.tile([P1, 1.0, P2, 1.0], (N, 1))
+    rng = np.random.default_rng(3)
+    for seed in range(3):
+        state = mb.model.state_at(state_near_home(seed, spread=0.4))
+        psi, a, c = spheres.rows_at(state, k)
+        # a fresh state for the few pairs: their own path (only their links' Jacobians)
+        few = mb.model.state_at(state.x)
+        pick = rng.choice(N, size=40, replace=False)  # every kind, in no order
+        psi_p, a_p, c_p = spheres.rows_of(few, pick, k[pick])
+        np.testing.assert_allclose(psi_p, psi[pick], rtol=0.0, atol=1e-12)
+        np.testing.assert_allclose(a_p, a[pick], rtol=1e-12, atol=1e-10)
+        np.testing.assert_allclose(c_p, c[pick], rtol=1e-12, atol=1e-9)
+        assert len({b for _, b in np.array(spheres.pairs)[pick]}) > 10
+
+
 def many_row_qp(seed, rows=546):
     """A feasible QP of `rows` unit rows in 7 controls: u_f (inside the torque box) keeps
     every row by a margin, the nominal u_f + a push breaks a few; (G, h, u_nom)."""

@@ -152,7 +152,7 @@ class PlantModel(ModelBase):
         if x.size != self.num_states:
             raise ValueError(f"the state has {self.num_states} entries, got {x.size}: "
                              f"{x.tolist()}")
-        total = x.dot(x) + theta.dot(theta)  # finite where every entry is (unless it overflows)
+        total = sum(x.tolist()) + sum(theta.tolist())  # finite where every entry is, or inf
         if not total - total == 0.0 and not (np.isfinite(x).all() and np.isfinite(theta).all()):
             raise ValueError(f"the state x={x.tolist()} or the parameters {theta.tolist()} "
                              "are not finite")

@@ -169,6 +169,10 @@ class SphereCollision:
             if kind == "sphere":
                 self._r_pair[block] += np.repeat(data[1].ravel(), len(radii))
         self._pair_R = self._pair_rotations()
+        self._fixed_normals = np.zeros((3, len(pairs)))  # the half-spaces' outward normals
+        for kind, block, data in kind_blocks:
+            if kind == "half_space":
+                self._fixed_normals[:, block] = data[2].reshape(3, -1)
         link_index = np.repeat(np.arange(len(self._frames)),
                                [len(range(len(self._links))[at]) for _, _, at in self._frames])
         # per pair: the links of its spheres as bits, the b side (0 when fixed), 1.0 if it moves
@@ -395,8 +399,9 @@ class SphereCollision:
                 done[i] = True
             S = J.shape[0]
             # one product: every sphere's (J v, J vdot_0, J M^-1 B); cddot_0 adds Jdot v
-            K = J.reshape(3 * S, nv) @ np.column_stack((state.v, state.vdot_drift,
-                                                        state.Minv_B))
+            W = np.empty((nv, 2 + self.model.num_controls))
+            W[:, 0], W[:, 1], W[:, 2:] = state.v, state.vdot_drift, state.Minv_B
+            K = J.reshape(3 * S, nv) @ W
             K[:, 1] += Jdv.reshape(-1)
             K = K.reshape(S, 3, -1)
             out = entry[3] = (self._centres(state), K[:, :, 0].T, K[:, :, 1].T,
@@ -421,24 +426,20 @@ class SphereCollision:
         the rate term kappa = (|P w|^2 - phidot^2) inv of phiddot: inv = 1 /
         the distance to the closest point (0 where kappa is 0: a half-space,
         inside a box) and mask (3 x N) the axes of P in the obstacle's frame
-        (`_pair_R`).
+        (`_pair_R`; None without boxes and capsules: all axes).
         """
         key = ("sphere pairs", id(self))
         if key in state.cache:
             return state.cache[key]
         phi = self._distances(state)
-        N = len(self.pairs)
-        n, inv = np.empty((3, N)), np.empty(N)
-        mask = np.ones((3, N), dtype=bool)
-        for kind, block, data in self._blocks:
-            if kind in ("sphere", "self"):
+        n, inv = self._fixed_normals.copy(), np.zeros(len(self.pairs))  # half-spaces' n, inv 0
+        mask = None if self._pair_R is None else np.ones((3, len(self.pairs)), dtype=bool)
+        for kind, block, _ in self._blocks:
+            if kind in ("sphere", "self"):  # n = (c_a - c_b) / |c_a - c_b|, inv its inverse
                 d, dist = state.cache[("sphere offsets", kind, id(self))]
-                n[:, block] = (d / dist).reshape(3, -1)
-                inv[block] = (1.0 / dist).ravel()
-            elif kind == "half_space":
-                n[:, block] = data[2].reshape(3, -1)
-                inv[block] = 0.0
-            else:
+                np.divide(d, dist, out=n[:, block].reshape(d.shape))
+                np.divide(1.0, dist, out=inv[block].reshape(dist.shape))
+            elif kind == "clamped":
                 _, n_b, inv_b, mask_b = self._clamped_at(state)
                 n[:, block] = n_b.reshape(3, -1)
                 inv[block] = inv_b.ravel()
@@ -505,33 +506,6 @@ class SphereCollision:
         n_local = np.where(outside, diff / safe, n_in)
         phi = np.where(outside, dist, -depth[face, columns]) - radius - self._radii
         return phi, R @ n_local, np.where(outside, 1.0 / safe, 0.0), clamped
-
-    def _normals_of(self, state, pick):
-        """(n, inv, mask) of the pairs `pick` (ascending) alone, as `_geometry` has them but
-        pair-major: n P x 3, inv P, mask P x 3 (None where no pair has a box or capsule)."""
-        self._distances(state)  # the offsets
-        P = pick.size
-        n, inv = np.empty((P, 3)), np.empty(P)
-        mask = None if self._pair_R is None else np.ones((P, 3), dtype=bool)
-        cuts = pick.searchsorted(self._block_starts).tolist()  # each block's part of pick
-        for (kind, block, data), lo, hi in zip(self._blocks, cuts[:-1], cuts[1:], strict=True):
-            if lo == hi:
-                continue
-            local = pick[lo:hi] - block.start
-            if kind in ("sphere", "self"):
-                d, dist = state.cache[("sphere offsets", kind, id(self))]
-                dist = dist.reshape(-1).take(local)
-                n[lo:hi] = (d.reshape(3, -1).take(local, axis=1) / dist).T
-                inv[lo:hi] = 1.0 / dist
-            elif kind == "half_space":
-                n[lo:hi] = data[0].take(local // len(self._links), axis=0)
-                inv[lo:hi] = 0.0
-            else:  # boxes and capsules: the block computed whole, then gathered
-                _, n_b, inv_b, mask_b = self._clamped_at(state)
-                n[lo:hi] = n_b.reshape(3, -1).take(local, axis=1).T
-                inv[lo:hi] = inv_b.reshape(-1).take(local)
-                mask[lo:hi] = mask_b.reshape(3, -1).take(local, axis=1).T
-        return n, inv, mask
 
     def _rates(self, state):
         """(phidot, kappa) of every pair, cached per state."""
@@ -607,8 +581,7 @@ class SphereCollision:
     def rows_of(self, state: PlantState, pick: Sequence[int] | np.ndarray,
                 k: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(psi, a, c) of the pairs `pick` alone (indices: the pairs in range, say), each
-        row as `rows_at` gives it; only these pairs' normals and their links' Jacobians
-        are computed.
+        row as `rows_at` gives it; only their links' Jacobians are computed.
 
         Per sphere and axis its cdot, cddot_0 and J M^-1 B are one row of K
         (`_spheres_at`), so a pair takes one gather per side and one product
@@ -622,21 +595,23 @@ class SphereCollision:
             return psi[back], a[back], c[back]
         links = self._links_of(pick) if pick.size else []
         K = self._spheres_at(state, links)[6]
-        n, inv, mask = self._normals_of(state, pick)
+        phi, n, inv, mask = self._geometry(state)  # every pair's: fewer calls than a few pairs'
+        n = n.take(pick, axis=1).T
         rel = K.take(self._ia.take(pick), axis=0)  # P x 3 x (2 + q): side a ...
         if pick.size and pick[-1] >= self._self_start:  # ... less side b where it moves
             first = int(np.searchsorted(pick, self._self_start))
             rel[first:] -= K.take(self._ib.take(pick[first:]), axis=0)
         projected = np.einsum("pi,pij->pj", n, rel)  # (phidot, n . cddot_0, a) per pair
         w = rel[:, :, 0]
-        if mask is None:  # P: all axes (spheres), or kappa 0 (half-spaces: inv 0)
+        if self._pair_R is None:  # P: all axes (spheres), or kappa 0 (half-spaces: inv 0)
             across = np.einsum("pi,pi->p", w, w)
         else:
-            local = np.einsum("pji,pj->pi", self._pair_R.take(pick, axis=0), w) * mask
+            local = np.einsum("pji,pj->pi", self._pair_R.take(pick, axis=0), w) * mask.take(
+                pick, axis=1).T  # P w in the obstacle's frame
             across = np.einsum("pi,pi->p", local, local)
         phidot = projected[:, 0]
-        phiddot0 = projected[:, 1] + (across - phidot * phidot) * inv
-        psi, c = self._chain(self._distances(state).take(pick), phidot, phiddot0, k)
+        phiddot0 = projected[:, 1] + (across - phidot * phidot) * inv.take(pick)
+        psi, c = self._chain(phi.take(pick), phidot, phiddot0, k)
         return psi, projected[:, 2:], c
 
     def _chain(self, phi, phidot, phiddot0, k):

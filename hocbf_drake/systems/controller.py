@@ -591,10 +591,7 @@ class HocbfClfController(LeafSystem):
             psi_off = off.take(self._rows.psi_owner)
             used = psi[~psi_off]
             psi[psi_off] = nan
-        # a dot product is finite where every term is (unless it overflows: then each)
-        total = flags.dot(flags) + used.dot(used)
-        if not total - total == 0.0 and not (np.isfinite(flags).all()
-                                             and np.isfinite(used).all()):
+        if not (np.isfinite(flags).all() and np.isfinite(used).all()):
             h = np.full(h.shape, nan)  # a flag or a psi in use is not finite: no QP
         result = self._qp.solve_arrays(G, h, u_nom)
         return self._finish(t, x, theta, rows, psi, result, off=off, strict=strict)
