@@ -23,8 +23,8 @@ from hocbf_drake.clf import CLF
 from hocbf_drake.diagrams import add_safety_filter
 from hocbf_drake.model import ControlAffineModel
 from hocbf_drake.multibody import MultibodyModel, PlantModel
-from hocbf_drake.multibody.numeric import PlantState
 from hocbf_drake.multibody.arms import IIWA14_URDF
+from hocbf_drake.multibody.numeric import PlantState
 from hocbf_drake.qp import QpStatus
 from hocbf_drake.systems.controller import HocbfClfController, InfeasibleQpError
 from tests.plant_motion import constant_input_motion

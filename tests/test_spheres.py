@@ -314,7 +314,7 @@ def test_the_culled_pairs_are_exactly_those_at_max_distance_or_beyond_by_brute_f
         phi = brute_force_distances(plant, x, culled.pairs)
         assert np.abs(phi - 0.2).min() > 1e-9  # "< 0.2" and "<= 0.2" are the same set here
         near = phi < 0.2
-        assert 0 < near[kinds].sum() and 0 < near[~kinds].sum()  # obstacles and self pairs
+        assert near[kinds].sum() > 0 and near[~kinds].sum() > 0  # obstacles and self pairs
         state = mb.model.state_at(x)
         assert np.array_equal(culled.enabled_at(state), near)
         outside = ~np.array([b == "box" for _, b in culled.pairs]) | (phi > -RADII.min())

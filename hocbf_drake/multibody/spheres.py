@@ -433,7 +433,7 @@ class SphereCollision:
             return state.cache[key]
         phi = self._distances(state)
         n, inv = self._fixed_normals.copy(), np.zeros(len(self.pairs))  # half-spaces' n, inv 0
-        mask = None if self._pair_R is None else np.ones((3, len(self.pairs)), dtype=bool)
+        mask = None  # all axes, but for the boxes and capsules (one block)
         for kind, block, _ in self._blocks:
             if kind in ("sphere", "self"):  # n = (c_a - c_b) / |c_a - c_b|, inv its inverse
                 d, dist = state.cache[("sphere offsets", kind, id(self))]
@@ -443,6 +443,7 @@ class SphereCollision:
                 _, n_b, inv_b, mask_b = self._clamped_at(state)
                 n[:, block] = n_b.reshape(3, -1)
                 inv[block] = inv_b.ravel()
+                mask = np.ones((3, len(self.pairs)), dtype=bool)
                 mask[:, block] = mask_b.reshape(3, -1)
         state.cache[key] = (phi, n, inv, mask)
         return state.cache[key]
