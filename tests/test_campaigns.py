@@ -336,7 +336,15 @@ def test_the_robust_campaign_runs_through_the_api_with_the_examples_numbers(tmp_
             assert record[name][key] == expected[key], (name, key)
         assert cell[name]["runs"] == 1 and cell[name]["worst"] == expected["min_barrier"]
         assert cell[name]["violated"] == int(expected["min_barrier"] < -1e-3)
+        if name == "estimator":  # the stated bound's check, run by run
+            assert record[name]["estimate_bound_slack"] == expected["estimate_bound_slack"]
+            assert cell[name]["bound_slack"] == expected["estimate_bound_slack"] > 0.0
+            assert cell[name]["bound_failed"] == expected["estimate_bound_failures"] == 0
+        else:
+            assert "estimate_bound_failures" not in record[name]
     assert record["nominal"]["qps"] == 100  # 0.5 s at dt = 5 ms
+    assert any(line.startswith("the estimator's stated bound") and "failed in 0 of 1 runs"
+               in line for line in robust.report(done.summary))
     assert {p.name for p in done.files} == {"robust.jsonl", "robust.csv", "robust_summary.json",
                                             "robust_campaign.png"}
 

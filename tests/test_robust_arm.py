@@ -15,7 +15,7 @@ from pydrake.multibody.tree import (
 )
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource, DiscreteTimeDelay, LogVectorOutput
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput, ZeroOrderHold
 
 from hocbf_drake import ClassK, MultibodyModel
 from hocbf_drake.diagrams import add_safety_filter
@@ -274,15 +274,17 @@ def test_the_observer_converges_to_a_constant_torque_and_its_bound_holds():
 
 def delayed_joint(predict):
     """One actuated link, a torque driving it into its upper limit q <= 0.5 (margin 0), the
-    filter at dt = 0.05 (class-K 4, 8) and the plant getting each torque one period late;
-    policy "hold" (without the predictor the QPs go infeasible once the limit is passed)."""
+    filter at dt = 0.05 (class-K 10, 20: the approach fast for the period) and the plant
+    getting each torque one period late; policy "hold" (without the predictor the QPs go
+    infeasible once the limit is passed). (With class-K 4, 8 one period of delay does not
+    break the limit.)"""
     builder = DiagramBuilder()
     plant = builder.AddSystem(chain_plant(1))
     mb = MultibodyModel(plant=chain_plant(1), u_min=-30.0, u_max=30.0)
     (upper,) = mb.joint_limit_hocbfs("joint0", lower=-np.inf, upper=0.5,
-                                     class_k=[ClassK.linear(4.0), ClassK.linear(8.0)])
+                                     class_k=[ClassK.linear(10.0), ClassK.linear(20.0)])
     push = builder.AddSystem(ConstantVectorSource([25.0]))
-    delay = builder.AddSystem(DiscreteTimeDelay(0.05, 1, 1))
+    delay = builder.AddSystem(ZeroOrderHold(0.05, 1))  # one period: the filter's u_k from t_k+1
     builder.Connect(delay.get_output_port(), plant.get_actuation_input_port())
     controller = add_safety_filter(builder, model=mb.model, hocbfs=[upper], dt=0.05,
                                    plant_state_port=plant.get_state_output_port(),

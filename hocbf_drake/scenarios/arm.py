@@ -47,18 +47,18 @@ from pydrake.multibody.plant import (
     CoulombFriction,
     MultibodyPlant,
 )
-from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.multibody.tree import JacobianWrtVariable, MultibodyForces
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.controllers import InverseDynamicsController
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import (
     Adder,
     ConstantVectorSource,
-    DiscreteTimeDelay,
     LogVectorOutput,
     MatrixGain,
     RandomSource,
     TrajectorySource,
+    ZeroOrderHold,
 )
 from pydrake.trajectories import PiecewisePolynomial
 
@@ -76,9 +76,9 @@ from hocbf_drake.robust import AdditiveError, PayloadError, SampledDataError
 from hocbf_drake.systems.momentum_observer import MomentumObserver
 
 __all__ = ["FILTERS", "HAND", "HAND_RADIUS", "SWEEP", "ArmConfig", "arm_hocbfs", "build",
-           "control_plant",
+           "control_plant", "estimate_check",
            "initial_context", "model_errors", "outcome", "run", "run_unfiltered",
-           "tracking_rms"]
+           "torque_error", "tracking_rms"]
 
 HAND = "iiwa_link_ee"  #: the frame at the flange, the centre of the hand's collision sphere
 HAND_RADIUS = 0.04  #: the radius of that sphere (m)
@@ -382,7 +382,7 @@ def build(config, *, filtered=True, meshcat=None):
     builder.Connect(desired.get_output_port(), nominal.get_input_port_desired_state())
     builder.Connect(nominal.get_output_port_control(), actuation_port)
     parts = {"plant": plant, "arm": arm, "model": mb, "hocbfs": hocbfs, "q0": waypoints[:, 0],
-             "reference": reference, "filter": None}
+             "reference": reference, "filter": None, "config": config}
     start = time.perf_counter()
     observer = _observer(config, mb) if filtered and config.filter == "estimator" else None
     if filtered:  # the filter goes into the nominal -> plant connection
@@ -393,13 +393,17 @@ def build(config, *, filtered=True, meshcat=None):
             estimator=observer)
         parts["loggers"] = add_safety_filter_loggers(builder, controller=filter_,
                                                      plant_state_port=state_port)
+        if observer is not None:
+            parts["estimate_logger"] = LogVectorOutput(observer.get_estimate_output_port(),
+                                                       builder)
     else:
         parts["state_logger"] = LogVectorOutput(state_port, builder)
     if config.delay_steps:  # the arm gets each torque a period late
         source = connected_output(builder, actuation_port)
         builder.Disconnect(source, actuation_port)
-        delay = builder.AddNamedSystem("actuation_delay", DiscreteTimeDelay(
-            config.dt, config.delay_steps, 7))
+        # a hold sampling the filter's output at its own update times: one period (a
+        # DiscreteTimeDelay of one step would be two, its buffer on top of that sample)
+        delay = builder.AddNamedSystem("actuation_delay", ZeroOrderHold(config.dt, 7))
         builder.Connect(source, delay.get_input_port())
         builder.Connect(delay.get_output_port(), actuation_port)
         if observer is not None:  # the observer sees what the arm got
@@ -433,7 +437,11 @@ def run(config=ArmConfig(), meshcat=None, *, nominal_margins=True):
     start = time.perf_counter()
     result = simulate_safety_filter(parts["diagram"], parts["loggers"], context=context,
                                     duration=config.duration, nominal_margins=nominal_margins)
-    return result, parts, time.perf_counter() - start
+    wall = time.perf_counter() - start
+    if "estimate_logger" in parts:
+        log = parts["estimate_logger"].FindLog(context)
+        parts["estimate"] = (log.sample_times(), log.data().T)
+    return result, parts, wall
 
 
 def run_unfiltered(config=ArmConfig()):
@@ -453,12 +461,57 @@ def tracking_rms(t, x, reference):
     return float(np.sqrt(np.mean(np.sum(error * error, axis=1))))
 
 
+def torque_error(result, parts):
+    """The torque error the arm truly had at each plant step: (t, tau_ext), from its log.
+
+    tau_ext = M vdot + C v - tau_forces - u in the control plant's terms (the
+    observer's, systems.momentum_observer), vdot the plant's own velocity
+    step over time_step, u what the arm applied over it (the filter's control
+    of the previous QP at a QP time: Drake's simultaneous discrete updates;
+    `delay_steps` more with a delay). Left out: the first two steps (the log's
+    start) and with a delay the first `delay_steps` periods (the hold then
+    carries the filter's initial output). Includes contact, which no bound
+    covers.
+    """
+    config, mb = parts["config"], parts["model"]
+    plant = mb.plant
+    context, forces = plant.CreateDefaultContext(), MultibodyForces(plant)
+    h = config.time_step
+    first = 2 + round(config.delay_steps * config.dt / h)
+    grid = np.arange(first, round(float(result.t_fine[-1]) / h) + 1) * h
+    x = result.x_fine[np.searchsorted(result.t_fine, grid - 1e-9)]  # before the step's update
+    k = np.searchsorted(result.t, grid[:-1] - 1e-9, side="right") - 1 - config.delay_steps
+    u = np.where((k >= 0)[:, None], result.u[np.maximum(k, 0)], 0.0)
+    tau = np.empty((grid.size - 1, 7))
+    for n in range(grid.size - 1):
+        plant.SetPositionsAndVelocities(context, x[n])
+        plant.CalcForceElementsContribution(context, forces)
+        tau[n] = plant.CalcInverseDynamics(context, (x[n + 1, 7:] - x[n, 7:]) / h,
+                                           forces) - u[n]
+    return grid[:-1], tau
+
+
+def estimate_check(result, parts):
+    """How the estimator's stated bound did along a run: {"estimate_bound_failures" (plant
+    steps with `|tau_ext - r_k| > E_k` at some joint, (r_k, E_k) the observer's output for the
+    period holding the step, tau_ext from `torque_error`), "estimate_bound_slack" (the least
+    `E_k - |tau_ext - r_k|`, N m)}."""
+    t, tau = torque_error(result, parts)
+    t_estimate, estimate = parts["estimate"]
+    j = np.searchsorted(t_estimate, t + 1e-9, side="right") - 1
+    slack = estimate[j, 7:] - np.abs(tau - estimate[j, :7])
+    return {"estimate_bound_failures": int(np.count_nonzero((slack < 0).any(axis=1))),
+            "estimate_bound_slack": float(slack.min())}
+
+
 def outcome(result, parts, wall_seconds):
     """The summary of a filtered run: min_barrier, violations, infeasible_qps, tracking_rms,
-    qps, wall_s (and the least barrier per HOCBF)."""
+    qps, wall_s (and the least barrier per HOCBF; with the estimator `estimate_check`'s)."""
     per_barrier = result.min_barrier()
     b = np.column_stack(list(result.b_fine.values()))
+    check = estimate_check(result, parts) if "estimate" in parts else {}
     return {
+        **check,
         "min_barrier": float(np.nanmin(b)),
         "violations": int(np.count_nonzero(np.nanmin(b, axis=1) < VIOLATION)),
         "infeasible_qps": int(np.count_nonzero(result.status != 0)),

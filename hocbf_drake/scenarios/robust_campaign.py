@@ -115,7 +115,9 @@ def summarize(records, parameters=None):
     tracking_ratio}}}, the settings in the order of SETTINGS met.
 
     violated: runs with a barrier below -1e-3; worst: the least barrier of any run;
-    refused: runs whose bound the filter refused at the start; tracking_rms: the median
+    refused: runs whose bound the filter refused at the start; bound_failed: runs where the
+    estimator's stated bound failed at some plant step (scenarios.arm.estimate_check; 0 for
+    the other filters), bound_slack: its least slack (N m; inf: none); tracking_rms: the median
     over the setting's runs; tracking_ratio: that median over the nominal filter's.
     """
     out: dict[tuple, dict[str, dict]] = {}
@@ -124,6 +126,7 @@ def summarize(records, parameters=None):
         setting = label((c["known"], c["width"], c["delay_steps"], c["velocity_noise"]))
         cell = out.setdefault(setting, {name: {"runs": 0, "violated": 0, "worst": np.inf,
                                                "refused": 0, "infeasible_qps": 0,
+                                               "bound_failed": 0, "bound_slack": np.inf,
                                                "tracking": []} for name in FILTERS})
         for name in FILTERS:
             row, entry = record[name], cell[name]
@@ -134,11 +137,15 @@ def summarize(records, parameters=None):
             entry["violated"] += int(row["violations"] > 0)
             entry["worst"] = min(entry["worst"], row["min_barrier"])
             entry["infeasible_qps"] += row["infeasible_qps"]
+            entry["bound_failed"] += int(row.get("estimate_bound_failures", 0) > 0)
+            entry["bound_slack"] = min(entry["bound_slack"],
+                                       row.get("estimate_bound_slack", np.inf))
             entry["tracking"].append(row["tracking_rms"])
     for cell in out.values():
         for entry in cell.values():
             entry["tracking_rms"] = float(np.median(entry.pop("tracking") or [np.nan]))
             entry["worst"] = float(entry["worst"])
+            entry["bound_slack"] = float(entry["bound_slack"])
         for entry in cell.values():
             entry["tracking_ratio"] = entry["tracking_rms"] / cell["nominal"]["tracking_rms"]
     return out
@@ -160,6 +167,11 @@ def report(summary):
     lines.append("totals: " + ", ".join(
         f"{name}: {t['runs']} runs, {t['violated']} violated, {t['refused']} refused, "
         f"{t['infeasible_qps']} infeasible QPs" for name, t in totals.items()))
+    estimator = [cell["estimator"] for cell in summary.values()]
+    lines.append(f"the estimator's stated bound |tau_ext - r| <= E: failed in "
+                 f"{sum(e['bound_failed'] for e in estimator)} of "
+                 f"{sum(e['runs'] - e['refused'] for e in estimator)} runs; least slack "
+                 f"{min(e['bound_slack'] for e in estimator):+.3f} N m")
     return lines
 
 

@@ -1,0 +1,78 @@
+"""The arm scenario's measurements of what its model lacks (hocbf_drake.scenarios.arm): the
+torque error the simulated arm truly had, against a payload's own wrench, and the check of the
+estimator's stated bound along a run."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from pydrake.multibody.tree import JacobianWrtVariable
+
+from hocbf_drake.scenarios.arm import (
+    PAYLOAD_FRAME,
+    SWEEP,
+    ArmConfig,
+    estimate_check,
+    run,
+    torque_error,
+)
+
+SHORT = ArmConfig(**{**SWEEP, "duration": 0.6})
+
+
+def payload_torque(plant, x, vdot, mass, com):
+    """The generalised force a point mass at `com` in PAYLOAD_FRAME puts on the arm moving with
+    (x, vdot): `J_c^T m (g - a_c)`, a_c = J_c vdot + Jdot_c v (its own kinematics, not the
+    arm's inverse dynamics)."""
+    context = plant.CreateDefaultContext()
+    plant.SetPositionsAndVelocities(context, x)
+    frame, world = plant.GetFrameByName(PAYLOAD_FRAME), plant.world_frame()
+    J = plant.CalcJacobianTranslationalVelocity(context, JacobianWrtVariable.kV, frame, com,
+                                                world, world)
+    bias = plant.CalcBiasTranslationalAcceleration(context, JacobianWrtVariable.kV, frame, com,
+                                                   world, world).reshape(3)
+    return J.T @ (mass * (plant.gravity_field().gravity_vector() - (J @ vdot + bias)))
+
+
+@pytest.mark.parametrize("delay_steps", [0, 1])
+def test_the_torque_error_is_the_unknown_payloads_wrench_at_every_step(delay_steps):
+    """A 3 kg payload no model has, the arm's damping as modelled: the torque error at every
+    plant step equals the payload's wrench to 0.05 N m (the discrete plant's implicit damping
+    and its step's kinematics); a control misaligned by one step would be off by the change
+    of u between QPs. Without the payload it is below 0.05 N m."""
+    com = np.array([0.03, -0.02, 0.15])
+    for mass in (0.0, 3.0):
+        config = dataclasses.replace(SHORT, filter="robust", payload_mass=mass,
+                                     payload_com=tuple(com), payload_mass_max=4.0,
+                                     delay_steps=delay_steps)
+        result, parts, _ = run(config, nominal_margins=False)
+        t, tau = torque_error(result, parts)
+        assert t[0] == pytest.approx(0.002 + 0.005 * delay_steps)
+        assert np.allclose(np.diff(t), 1e-3)
+        x = result.x_fine[np.searchsorted(result.t_fine, t - 1e-9)]
+        x_next = result.x_fine[np.searchsorted(result.t_fine, t + 1e-3 - 1e-9)]
+        plant = parts["model"].plant
+        expected = np.array([payload_torque(plant, xn, (xm[7:] - xn[7:]) / 1e-3, mass, com)
+                             for xn, xm in zip(x, x_next, strict=True)])
+        error = np.abs(tau - expected).max()
+        assert error < 0.05
+        if mass:
+            assert np.abs(expected).max() > 10.0  # the payload's torque is not small
+        # one step misaligned would be off by a jump of u between QPs: 10x the error here
+        assert np.abs(np.diff(result.u, axis=0)).max() > 10.0 * error
+
+
+def test_the_estimators_bound_holds_inside_its_statement_and_fails_outside():
+    """The estimator filter with an unknown payload inside its statement (2 kg of at most 4):
+    no plant step outside r +- E, a positive least slack; the same payload with the statement
+    at 0.2 kg (E_0 and the rate bound ten times too small... for 2 kg): the check counts the
+    steps where the bound fails."""
+    inside = dataclasses.replace(SHORT, filter="estimator", payload_mass=2.0,
+                                 payload_mass_max=4.0)
+    result, parts, _ = run(inside, nominal_margins=False)
+    check = estimate_check(result, parts)
+    assert check["estimate_bound_failures"] == 0 and check["estimate_bound_slack"] > 0.0
+    outside = dataclasses.replace(inside, payload_mass_max=0.2)
+    result, parts, _ = run(outside, nominal_margins=False)
+    check = estimate_check(result, parts)
+    assert check["estimate_bound_failures"] > 10 and check["estimate_bound_slack"] < -1.0
