@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hocbf_drake.workers import process_pool
+from hocbf_drake.workers import as_finished, pool_unless_given, process_pool
 
 __all__ = ["Campaign", "CampaignError", "CampaignResult", "campaign_executor",
            "flat_record", "read_checkpoint", "run_campaign"]
@@ -217,34 +217,32 @@ def run_campaign(campaign: Campaign, *, runs: int, parameters: Mapping[str, Any]
     resumed = len(records)
     todo = [i for i in range(runs) if i not in records]
     start = time.perf_counter()
-    owned = executor is None and bool(todo)
-    if owned:
-        executor = process_pool(workers)
     bar = _bar(progress, campaign.name, runs, resumed)
+
     try:
         with (open(checkpoint, "a") if checkpoint is not None
-              else contextlib.nullcontext()) as sink:
-            futures = ({executor.submit(campaign.run, cases[i], parameters): i for i in todo}
-                       if executor is not None else {})  # None: nothing to do
-            for future in concurrent.futures.as_completed(futures):
-                i = futures[future]
-                try:
-                    records[i] = future.result()
-                except Exception as e:
-                    for other in futures:
-                        other.cancel()
-                    raise CampaignError(f"campaign {campaign.name!r}: run {i} ({cases[i]!r}) "
-                                        f"raised {type(e).__name__}: {e}") from e
+              else contextlib.nullcontext()) as sink, \
+                pool_unless_given(executor, workers) as pool:  # a pool starts no process idle
+            def keep(i, record):
+                records[i] = record
                 if sink is not None:  # a checkpoint file
-                    sink.write(json.dumps({"index": i, "record": records[i]}) + "\n")
+                    sink.write(json.dumps({"index": i, "record": record}) + "\n")
                     sink.flush()
                 if bar is not None:
                     bar.update(1)
+
+            def failed(i, error, finished):
+                for j in sorted(set(finished) - set(records)):  # done while it failed: kept
+                    keep(j, finished[j])
+                return CampaignError(f"campaign {campaign.name!r}: run {i} ({cases[i]!r}) "
+                                     f"raised {type(error).__name__}: {error}")
+
+            calls = {i: (campaign.run, (cases[i], parameters)) for i in todo}
+            for i, record in as_finished(pool, calls, fail=failed):
+                keep(i, record)
     finally:
         if bar is not None:
             bar.close()
-        if owned and executor is not None:
-            executor.shutdown(cancel_futures=True)
     ordered = [records[i] for i in range(runs)]
     summary = campaign.summarize(ordered, parameters)
     result = CampaignResult(campaign=campaign.name, parameters=parameters, records=ordered,

@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hocbf_drake.workers import process_pool
+from hocbf_drake.workers import as_finished, pool_unless_given
 
 __all__ = [
     "Evaluation",
@@ -373,40 +373,30 @@ def parameterization_method(scenario, *, num_samples=2000, p_box=(0.0, 3.0), q_b
     todo = [i for i in range(int(num_samples)) if i not in records]
 
     start = time.perf_counter()
-    owned = executor is None
-    if owned:
-        executor = process_pool(max_workers)
     bar = _progress(progress, int(num_samples), len(records))
     last_write = time.monotonic()
+
+    def failed(i, error, finished):
+        records.update(finished)  # keep what did finish
+        return ParameterizationError(
+            f"sample {i} (theta={tuple(round(float(v), 6) for v in draws[i])}) failed on the "
+            f"executor: {type(error).__name__}: {error}")
+
     try:
-        futures = {executor.submit(_descend, scenario, i, tuple(draws[i]), settings): i
-                   for i in todo}
-        for future in concurrent.futures.as_completed(futures):
-            i = futures[future]
-            try:
-                records[i] = future.result()
-            except Exception as e:
-                for other in futures:
-                    other.cancel()
-                for other, j in futures.items():  # keep what did finish
-                    if other.done() and not other.cancelled() and other.exception() is None:
-                        records[j] = other.result()
-                raise ParameterizationError(
-                    f"sample {i} (theta={tuple(round(float(v), 6) for v in draws[i])}) failed "
-                    "on the executor: "
-                    f"{type(e).__name__}: {e}") from e
-            if bar is not None:
-                _update_bar(bar, records)
-            if path is not None and time.monotonic() - last_write > 2.0:
-                _write_checkpoint(path, header, records)
-                last_write = time.monotonic()
+        with pool_unless_given(executor, max_workers) as pool:
+            calls = {i: (_descend, (scenario, i, tuple(draws[i]), settings)) for i in todo}
+            for i, record in as_finished(pool, calls, fail=failed):
+                records[i] = record
+                if bar is not None:
+                    _update_bar(bar, records)
+                if path is not None and time.monotonic() - last_write > 2.0:
+                    _write_checkpoint(path, header, records)
+                    last_write = time.monotonic()
     finally:
         if path is not None and records:
             _write_checkpoint(path, header, records)
         if bar is not None:
             bar.close()
-        if owned:
-            executor.shutdown(cancel_futures=True)
     samples = [records[i] for i in range(int(num_samples))]
     bests = [s.best for s in samples if s.best is not None]
     best = min(bests, key=lambda e: (e.J, e.theta)) if bests else None

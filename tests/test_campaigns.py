@@ -35,7 +35,7 @@ from hocbf_drake.scenarios.forward_invariance import (
 )
 from hocbf_drake.simulation import simulate
 from hocbf_drake.systems import HocbfClfController
-from hocbf_drake.workers import WORKER_ENVIRONMENT, process_pool
+from hocbf_drake.workers import WORKER_ENVIRONMENT, as_finished, process_pool
 
 ACC = CAMPAIGNS["invariance-acc"]
 RUNS = 6
@@ -195,6 +195,39 @@ def test_a_run_that_raises_names_its_case():
 
 def _raises(case, parameters):
     raise RuntimeError("no")
+
+
+def _raises_at_one(case, parameters):
+    if case == ACC.cases(3, parameters)[1]:
+        raise RuntimeError("no")
+    return ACC.run(case, parameters)
+
+
+def test_as_finished_hands_the_failure_the_calls_that_did_finish():
+    seen = {}
+
+    def fail(key, error, finished):
+        seen.update(key=key, error=str(error), finished=finished)
+        return ValueError(f"call {key} failed")
+
+    calls = {0: (abs, (-3,)), 1: (int, ("x",)), 2: (abs, (-5,))}
+    with pytest.raises(ValueError, match="call 1 failed"):
+        dict(as_finished(SerialExecutor(), calls, fail=fail))
+    assert seen["key"] == 1 and "invalid literal" in seen["error"]
+    assert seen["finished"] == {0: 3, 2: 5}  # all three ran at submit, whatever the order
+    assert dict(as_finished(SerialExecutor(), {"a": (abs, (-1,))}, fail=fail)) == {"a": 1}
+
+
+def test_the_runs_done_when_one_raises_stay_in_the_checkpoint(tmp_path):
+    # the serial executor runs all three at submit: 0 and 2 are done when 1's error is seen
+    broken = replace(ACC, run=_raises_at_one)
+    with pytest.raises(CampaignError, match=r"run 1 \(AccCase\(.*\) raised RuntimeError: no"):
+        run_campaign(broken, runs=3, executor=SerialExecutor(), out=tmp_path, progress=False)
+    kept = read_checkpoint(tmp_path / f"{broken.name}.jsonl", broken, broken.resolve())
+    assert sorted(kept) == [0, 2]
+    done = run_campaign(ACC, runs=3, executor=SerialExecutor(), out=tmp_path, resume=True,
+                        progress=False)
+    assert done.resumed == 2 and done.records[0] == kept[0]
 
 
 def test_run_monitor_ends_the_run_at_the_first_sample_its_rule_answers():

@@ -29,7 +29,7 @@ from hocbf_drake.robust import (
     check_model_error,
 )
 from hocbf_drake.systems.controller import HocbfClfController
-from hocbf_drake.systems.momentum_observer import MomentumObserver
+from hocbf_drake.systems.momentum_observer import MomentumObserver, bound_optimal_gains
 from tests.test_multibody import chain_plant
 from tests.updates import filter_update
 
@@ -234,10 +234,9 @@ def _rotational(rng, iota):
 # --- 3. the momentum observer ---------------------------------------------------------------
 
 
-def test_the_observer_converges_to_a_constant_torque_and_its_bound_holds():
-    """A constant external torque on the arm (the plant's applied generalised force): the
-    estimate is within 0.1 N m of it by t = ln(E_0 / 0.1) / K_O (0.092 s) and |tau - r| <= E
-    at every sample; |tau - r| < 1e-3 N m by 0.5 s."""
+def observed_constant_torque(gain, *, E0=10.0, duration=0.5, noise=0.0):
+    """The iiwa under a constant torque and a constant external torque (the plant's applied
+    generalised force), a MomentumObserver at 5 ms watching: (t, r, E, tau_ext)."""
     builder = DiagramBuilder()
     plant = builder.AddSystem(iiwa14_control_plant())
     mb = MultibodyModel(plant=iiwa14_control_plant())
@@ -249,9 +248,9 @@ def test_the_observer_converges_to_a_constant_torque_and_its_bound_holds():
         + np.array([5.0, -5.0, 3.0, 4.0, -2.0, 1.0, 1.0])
     source = builder.AddSystem(ConstantVectorSource(u))
     builder.Connect(source.get_output_port(), plant.get_actuation_input_port())
-    gain, E0 = 50.0, 10.0
     observer = builder.AddSystem(MomentumObserver(model=mb.model, period=0.005, gain=gain,
                                                   rate_bound=0.0, initial_bound=E0,
+                                                  velocity_noise_bound=noise,
                                                   quadrature_bound=1e-3))
     builder.Connect(plant.get_state_output_port(), observer.get_state_input_port())
     builder.Connect(source.get_output_port(), observer.get_applied_control_input_port())
@@ -259,14 +258,74 @@ def test_the_observer_converges_to_a_constant_torque_and_its_bound_holds():
     diagram = builder.Build()
     simulator = Simulator(diagram)
     plant.SetPositions(plant.GetMyMutableContextFromRoot(simulator.get_mutable_context()), q0)
-    simulator.AdvanceTo(0.5)
+    simulator.AdvanceTo(duration)
     data = log.FindLog(simulator.get_context())
-    t, r, E = data.sample_times(), data.data()[:7].T, data.data()[7:].T
+    return data.sample_times(), data.data()[:7].T, data.data()[7:].T, tau_ext
+
+
+def test_the_observer_converges_to_a_constant_torque_and_its_bound_holds():
+    """A constant external torque: the estimate is within 0.1 N m of it by t = ln(E_0 / 0.1) /
+    K_O (0.092 s) and |tau - r| <= E at every sample; |tau - r| < 1e-3 N m by 0.5 s."""
+    gain, E0 = 50.0, 10.0
+    t, r, E, tau_ext = observed_constant_torque(gain, E0=E0)
     error = np.abs(r - tau_ext)
     assert np.all(error <= E + 1e-12)
     stated = np.log(E0 / 0.1) / gain
     assert error[t >= stated + 0.005].max() < 0.1 < error[0].max()
     assert error[-1].max() < 1e-3
+
+
+def test_each_joint_converges_at_its_own_gain():
+    """Gains 20 and 200 1/s on alternate joints: after 10 samples (50 ms) a joint's error is
+    its torque times (1 - alpha)^10, alpha = 1 - exp(-K_O 5 ms): exp(-1) = 0.37 at 20, 5e-5
+    at 200 (within the 1e-3 N m the quadrature leaves), and the bound holds."""
+    gains = np.array([20.0, 200.0, 20.0, 200.0, 20.0, 200.0, 20.0])
+    t, r, E, tau_ext = observed_constant_torque(gains, duration=0.06)
+    error = np.abs(r - tau_ext)
+    assert np.all(error <= E + 1e-12)
+    k = int(np.argmin(np.abs(t - 0.05)))
+    slow, fast = gains == 20.0, gains == 200.0
+    assert error[k, slow] == pytest.approx(np.exp(-1.0) * np.abs(tau_ext[slow]), abs=2e-3)
+    assert error[k, fast].max() < 2e-3
+    with pytest.raises(ValueError, match=r"gain=\[20.0, 200.0\] must be one value or 7"):
+        observed_constant_torque([20.0, 200.0])
+
+
+def test_the_bound_optimal_gains_make_the_observers_steady_bound_least():
+    """With velocity noise 0.01 rad/s and rate bounds 50 N m/s, the observer's own steady
+    bound E (its output after 2 s) at the gains `bound_optimal_gains` gives is no larger, joint
+    by joint, than at 0.7 or 1.4 times them; without noise the gain is inf (alpha = 1)."""
+    plant = iiwa14_control_plant()
+    context = _at(plant, np.concatenate([[0.0, 0.6, 0.0, -1.6, 0.0, 1.0, 0.0], np.zeros(7)]))
+    M = plant.CalcMassMatrix(context)
+    rho, noise = 50.0, 0.01
+    gains = bound_optimal_gains(M, period=0.005, rate_bound=rho, velocity_noise_bound=noise)
+    alpha = 0.005 * np.sqrt(rho / (2.0 * np.abs(M).sum(axis=1) * noise))
+    assert np.allclose(gains, -np.log(1.0 - alpha) / 0.005) and (alpha < 1.0).all()
+
+    def steady(g):
+        builder = DiagramBuilder()
+        observer = builder.AddSystem(MomentumObserver(
+            model=MultibodyModel(plant=iiwa14_control_plant()).model, period=0.005, gain=g,
+            rate_bound=rho, initial_bound=10.0, velocity_noise_bound=noise))
+        x0 = np.concatenate([[0.0, 0.6, 0.0, -1.6, 0.0, 1.0, 0.0], np.zeros(7)])
+        builder.ExportInput(observer.get_state_input_port())
+        builder.ExportInput(observer.get_applied_control_input_port())
+        simulator = Simulator(builder.Build())
+        simulator.get_system().get_input_port(0).FixValue(simulator.get_mutable_context(), x0)
+        simulator.get_system().get_input_port(1).FixValue(simulator.get_mutable_context(),
+                                                          np.zeros(7))
+        simulator.AdvanceTo(2.0)
+        return observer.get_estimate_output_port().Eval(
+            observer.GetMyContextFromRoot(simulator.get_context()))[7:]
+
+    best = steady(gains)
+    assert (best <= steady(0.7 * gains) + 1e-12).all()
+    assert (best <= steady(1.4 * gains) + 1e-12).all()
+    assert np.isinf(bound_optimal_gains(M, period=0.005, rate_bound=rho,
+                                        velocity_noise_bound=0.0)).all()
+    with pytest.raises(ValueError, match=r"velocity_noise_bound=-0\.01 must be one value"):
+        bound_optimal_gains(M, period=0.005, rate_bound=rho, velocity_noise_bound=-0.01)
 
 
 # --- 4. a sample of delay ---------------------------------------------------------------------

@@ -73,7 +73,7 @@ from hocbf_drake.multibody import MultibodyModel
 from hocbf_drake.multibody.arms import add_iiwa14, weld_point_mass
 from hocbf_drake.multibody.numeric import PlantModel
 from hocbf_drake.robust import AdditiveError, PayloadError, SampledDataError
-from hocbf_drake.systems.momentum_observer import MomentumObserver
+from hocbf_drake.systems.momentum_observer import MomentumObserver, bound_optimal_gains
 
 __all__ = ["FILTERS", "HAND", "HAND_RADIUS", "SWEEP", "ArmConfig", "arm_hocbfs", "build",
            "control_plant", "estimate_check",
@@ -148,7 +148,9 @@ class ArmConfig:
             default 0 covers the drift of q at the speed of the sample and the
             measurement noise; the change of v within a period (the
             zero-order hold's dip, measured -4e-4 m here) is left to `margin`.
-        observer_gain, observer_rate: the MomentumObserver's K_O (1/s) and
+        observer_gain, observer_rate: the MomentumObserver's largest K_O
+            (1/s; per joint it takes the gain that makes its bound least
+            under the velocity noise, `bound_optimal_gains`, if smaller) and
             its rho as a multiple of E_0 (1/s: the payload's torque on each
             joint, at most E_0, changes at most this fast) of the "estimator"
             filter.
@@ -284,7 +286,8 @@ def _lipschitz(key):
 
 
 def _observer(config, mb):
-    """The estimator filter's MomentumObserver: E_0 the payload set's largest static torque."""
+    """The estimator filter's MomentumObserver: E_0 the payload set's largest static torque,
+    K_O per joint the bound-optimal gain at the first waypoint, at most observer_gain."""
     plant = mb.plant
     context = plant.CreateDefaultContext()
     plant.SetPositions(context, np.asarray(config.waypoints[0], dtype=float))
@@ -293,9 +296,13 @@ def _observer(config, mb):
         np.asarray(config.payload_com_center, float), plant.world_frame(), plant.world_frame())
     reach = np.linalg.norm(J, axis=0) + config.payload_com_radius  # per joint, m (>= |J_j|)
     initial = config.payload_mass_max * 9.81 * reach  # |tau| of the heaviest payload at rest
-    return MomentumObserver(model=mb.model, period=config.dt, gain=config.observer_gain,
-                            rate_bound=config.observer_rate * initial, initial_bound=initial,
-                            velocity_noise_bound=config.velocity_noise, quadrature_bound=1e-2)
+    rate = config.observer_rate * initial
+    M = plant.CalcMassMatrix(context)  # at rest at the first waypoint
+    gains = np.minimum(config.observer_gain, bound_optimal_gains(
+        M, period=config.dt, rate_bound=rate, velocity_noise_bound=config.velocity_noise))
+    return MomentumObserver(model=mb.model, period=config.dt, gain=gains, rate_bound=rate,
+                            initial_bound=initial, velocity_noise_bound=config.velocity_noise,
+                            quadrature_bound=1e-2)
 
 
 def _add_point_mass(plant, instance, name, mass, position):

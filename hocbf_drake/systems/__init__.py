@@ -7,7 +7,7 @@ from hocbf_drake.systems.controller import (
     HocbfClfController,
     InfeasibleQpError,
 )
-from hocbf_drake.systems.momentum_observer import MomentumObserver
+from hocbf_drake.systems.momentum_observer import MomentumObserver, bound_optimal_gains
 from hocbf_drake.systems.monitor import RunMonitor
 from hocbf_drake.systems.obstacle_map import ObstacleMap
 from hocbf_drake.systems.planner import PathPlanner
@@ -31,4 +31,5 @@ __all__ = [
     "RunMonitor",
     "SpeedTarget",
     "WaypointSequencer",
+    "bound_optimal_gains",
 ]

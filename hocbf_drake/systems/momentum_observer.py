@@ -32,6 +32,11 @@ changes over the filter's memory 1 / K_O), so `|tau_ext(t) - r_k| <= E_k` for
 t in [t_k, t_k+1]. From `|e_0| <= E_0` the bound falls as (1 - alpha)^k E_0
 towards (rho Delta (1 - alpha / 2) + alpha eps) / alpha + rho Delta, about
 rho / K_O. The output (r, E) feeds a controller's `EstimatedTorqueError` port.
+
+K_O may differ per joint (the diagonal gain of De Luca and Mattone): every
+line above is per joint. With noise the steady bound
+`rho Delta (1 - alpha) / alpha + 2 alpha |M| dv / Delta + ...` is least at
+`alpha = Delta sqrt(rho / (2 |M| dv))` (`bound_optimal_gains`).
 """
 
 from typing import Any
@@ -43,7 +48,7 @@ from pydrake.systems.framework import BasicVector, InputPort, LeafSystem, Output
 
 from hocbf_drake.aliases import Vector
 
-__all__ = ["MomentumObserver"]
+__all__ = ["MomentumObserver", "bound_optimal_gains"]
 
 
 class MomentumObserver(LeafSystem):
@@ -67,7 +72,8 @@ class MomentumObserver(LeafSystem):
         model: a numeric MultibodyModel's model (a PlantModel) whose q and v
             have qdot = v (an arm's joints).
         period: Delta, the sample period (the filter's dt), > 0.
-        gain: K_O (1/s), > 0.
+        gain: K_O (1/s), > 0: one value or one per joint (inf: alpha = 1, r_k =
+            tau_hat_k).
         rate_bound: rho, the largest `|d tau_ext / dt|` per joint (N m/s), >= 0
             (one value or nv).
         initial_bound: E_0, the largest `|tau_ext|` at t = 0 per joint (N m).
@@ -80,7 +86,7 @@ class MomentumObserver(LeafSystem):
         ValueError: a bad period, gain or bound; a model whose qdot != v.
     """
 
-    def __init__(self, *, model: Any, period: float, gain: float, rate_bound: Vector,
+    def __init__(self, *, model: Any, period: float, gain: Vector, rate_bound: Vector,
                  initial_bound: Vector, velocity_noise_bound: float = 0.0,
                  quadrature_bound: float = 0.0):
         super().__init__()
@@ -95,11 +101,15 @@ class MomentumObserver(LeafSystem):
         if not model.plant.IsVelocityEqualToQDot():
             raise ValueError(f"the plant {model.plant.get_name()!r} has qdot != v (a quaternion "
                              "joint): the observer needs dT/dq = C^T v")
-        for label, value in (("period", period), ("gain", gain)):
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"{label}={value!r} must be finite and > 0")
+        if not (np.isfinite(period) and period > 0):
+            raise ValueError(f"period={period!r} must be finite and > 0")
+        gains = np.asarray(gain, dtype=float).reshape(-1)
+        gains = np.full(nv, gains[0]) if gains.size == 1 else gains
+        if gains.size != nv or not (gains > 0).all():  # NaN too
+            raise ValueError(f"gain={np.asarray(gain).tolist()} must be one value or {nv} "
+                             "values, > 0 (inf: the one-period estimate, alpha = 1)")
         self._model, self._dt = model, float(period)
-        self._alpha = 1.0 - np.exp(-float(gain) * self._dt)
+        self._alpha = 1.0 - np.exp(-gains * self._dt)
         self._rho, self._E0, self._dv, self._eps = (
             _per_joint(value, label, nv) for value, label in (
                 (rate_bound, "rate_bound"), (initial_bound, "initial_bound"),
@@ -191,3 +201,32 @@ def _per_joint(value, label, size):
         raise ValueError(f"{label}={np.asarray(value).tolist()} must be one value or {size} "
                          "values, finite and >= 0")
     return v
+
+
+def bound_optimal_gains(M: np.ndarray, *, period: float, rate_bound: Vector,
+                        velocity_noise_bound: Vector) -> np.ndarray:
+    """The K_O per joint that makes MomentumObserver's steady bound least at mass matrix M.
+
+    The steady bound of joint j, `rho Delta (1 - alpha) / alpha + 2 alpha |M|_j dv / Delta`
+    plus terms free of alpha, is least at `alpha = Delta sqrt(rho / (2 |M|_j dv))`; so K_O =
+    -ln(1 - alpha) / Delta (inf where alpha >= 1: no noise, or a noise too small to matter,
+    where the one-period estimate is best). `|M|_j` is row j's sum of `|M_ij|`.
+
+    Args:
+        M: the model's mass matrix at the state the gains are for (nv x nv).
+        period: Delta (s), > 0.
+        rate_bound: rho (N m/s) per joint or one value, >= 0.
+        velocity_noise_bound: dv (rad/s) per joint or one value, >= 0.
+    """
+    M = np.asarray(M, dtype=float)
+    nv = M.shape[0]
+    if M.shape != (nv, nv) or not np.isfinite(M).all():
+        raise ValueError(f"M of shape {M.shape} must be a finite square matrix")
+    if not (np.isfinite(period) and period > 0):
+        raise ValueError(f"period={period!r} must be finite and > 0")
+    rho = _per_joint(rate_bound, "rate_bound", nv)
+    noise = 2.0 * np.abs(M).sum(axis=1) * _per_joint(velocity_noise_bound,
+                                                      "velocity_noise_bound", nv)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        alpha = np.where(noise > 0, period * np.sqrt(rho / noise), np.inf)
+    return np.where(alpha < 1.0, -np.log1p(-np.minimum(alpha, 1.0 - 1e-16)) / period, np.inf)
