@@ -86,7 +86,7 @@ class MomentumObserver(LeafSystem):
         ValueError: a bad period, gain or bound; a model whose qdot != v.
     """
 
-    def __init__(self, *, model: Any, period: float, gain: Vector, rate_bound: Vector,
+    def __init__(self, *, model: Any, period: float, gain: float | Vector, rate_bound: Vector,
                  initial_bound: Vector, velocity_noise_bound: float = 0.0,
                  quadrature_bound: float = 0.0):
         super().__init__()
