@@ -15,7 +15,7 @@ from pydrake.multibody.tree import (
 )
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource, DiscreteTimeDelay, LogVectorOutput
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput, ZeroOrderHold
 
 from hocbf_drake import ClassK, MultibodyModel
 from hocbf_drake.diagrams import add_safety_filter
@@ -29,7 +29,7 @@ from hocbf_drake.robust import (
     check_model_error,
 )
 from hocbf_drake.systems.controller import HocbfClfController
-from hocbf_drake.systems.momentum_observer import MomentumObserver
+from hocbf_drake.systems.momentum_observer import MomentumObserver, bound_optimal_gains
 from tests.test_multibody import chain_plant
 from tests.updates import filter_update
 
@@ -234,10 +234,9 @@ def _rotational(rng, iota):
 # --- 3. the momentum observer ---------------------------------------------------------------
 
 
-def test_the_observer_converges_to_a_constant_torque_and_its_bound_holds():
-    """A constant external torque on the arm (the plant's applied generalised force): the
-    estimate is within 0.1 N m of it by t = ln(E_0 / 0.1) / K_O (0.092 s) and |tau - r| <= E
-    at every sample; |tau - r| < 1e-3 N m by 0.5 s."""
+def observed_constant_torque(gain, *, E0=10.0, duration=0.5, noise=0.0):
+    """The iiwa under a constant torque and a constant external torque (the plant's applied
+    generalised force), a MomentumObserver at 5 ms watching: (t, r, E, tau_ext)."""
     builder = DiagramBuilder()
     plant = builder.AddSystem(iiwa14_control_plant())
     mb = MultibodyModel(plant=iiwa14_control_plant())
@@ -249,9 +248,9 @@ def test_the_observer_converges_to_a_constant_torque_and_its_bound_holds():
         + np.array([5.0, -5.0, 3.0, 4.0, -2.0, 1.0, 1.0])
     source = builder.AddSystem(ConstantVectorSource(u))
     builder.Connect(source.get_output_port(), plant.get_actuation_input_port())
-    gain, E0 = 50.0, 10.0
     observer = builder.AddSystem(MomentumObserver(model=mb.model, period=0.005, gain=gain,
                                                   rate_bound=0.0, initial_bound=E0,
+                                                  velocity_noise_bound=noise,
                                                   quadrature_bound=1e-3))
     builder.Connect(plant.get_state_output_port(), observer.get_state_input_port())
     builder.Connect(source.get_output_port(), observer.get_applied_control_input_port())
@@ -259,9 +258,16 @@ def test_the_observer_converges_to_a_constant_torque_and_its_bound_holds():
     diagram = builder.Build()
     simulator = Simulator(diagram)
     plant.SetPositions(plant.GetMyMutableContextFromRoot(simulator.get_mutable_context()), q0)
-    simulator.AdvanceTo(0.5)
+    simulator.AdvanceTo(duration)
     data = log.FindLog(simulator.get_context())
-    t, r, E = data.sample_times(), data.data()[:7].T, data.data()[7:].T
+    return data.sample_times(), data.data()[:7].T, data.data()[7:].T, tau_ext
+
+
+def test_the_observer_converges_to_a_constant_torque_and_its_bound_holds():
+    """A constant external torque: the estimate is within 0.1 N m of it by t = ln(E_0 / 0.1) /
+    K_O (0.092 s) and |tau - r| <= E at every sample; |tau - r| < 1e-3 N m by 0.5 s."""
+    gain, E0 = 50.0, 10.0
+    t, r, E, tau_ext = observed_constant_torque(gain, E0=E0)
     error = np.abs(r - tau_ext)
     assert np.all(error <= E + 1e-12)
     stated = np.log(E0 / 0.1) / gain
@@ -269,20 +275,75 @@ def test_the_observer_converges_to_a_constant_torque_and_its_bound_holds():
     assert error[-1].max() < 1e-3
 
 
+def test_each_joint_converges_at_its_own_gain():
+    """Gains 20 and 200 1/s on alternate joints: after 10 samples (50 ms) a joint's error is
+    its torque times (1 - alpha)^10, alpha = 1 - exp(-K_O 5 ms): exp(-1) = 0.37 at 20, 5e-5
+    at 200 (within the 1e-3 N m the quadrature leaves), and the bound holds."""
+    gains = np.array([20.0, 200.0, 20.0, 200.0, 20.0, 200.0, 20.0])
+    t, r, E, tau_ext = observed_constant_torque(gains, duration=0.06)
+    error = np.abs(r - tau_ext)
+    assert np.all(error <= E + 1e-12)
+    k = int(np.argmin(np.abs(t - 0.05)))
+    slow, fast = gains == 20.0, gains == 200.0
+    assert error[k, slow] == pytest.approx(np.exp(-1.0) * np.abs(tau_ext[slow]), abs=2e-3)
+    assert error[k, fast].max() < 2e-3
+    with pytest.raises(ValueError, match=r"gain=\[20.0, 200.0\] must be one value or 7"):
+        observed_constant_torque([20.0, 200.0])
+
+
+def test_the_bound_optimal_gains_make_the_observers_steady_bound_least():
+    """With velocity noise 0.01 rad/s and rate bounds 50 N m/s, the observer's own steady
+    bound E (its output after 2 s) at the gains `bound_optimal_gains` gives is no larger, joint
+    by joint, than at 0.7 or 1.4 times them; without noise the gain is inf (alpha = 1)."""
+    plant = iiwa14_control_plant()
+    context = _at(plant, np.concatenate([[0.0, 0.6, 0.0, -1.6, 0.0, 1.0, 0.0], np.zeros(7)]))
+    M = plant.CalcMassMatrix(context)
+    rho, noise = 50.0, 0.01
+    gains = bound_optimal_gains(M, period=0.005, rate_bound=rho, velocity_noise_bound=noise)
+    alpha = 0.005 * np.sqrt(rho / (2.0 * np.abs(M).sum(axis=1) * noise))
+    assert np.allclose(gains, -np.log(1.0 - alpha) / 0.005) and (alpha < 1.0).all()
+
+    def steady(g):
+        builder = DiagramBuilder()
+        observer = builder.AddSystem(MomentumObserver(
+            model=MultibodyModel(plant=iiwa14_control_plant()).model, period=0.005, gain=g,
+            rate_bound=rho, initial_bound=10.0, velocity_noise_bound=noise))
+        x0 = np.concatenate([[0.0, 0.6, 0.0, -1.6, 0.0, 1.0, 0.0], np.zeros(7)])
+        builder.ExportInput(observer.get_state_input_port())
+        builder.ExportInput(observer.get_applied_control_input_port())
+        simulator = Simulator(builder.Build())
+        simulator.get_system().get_input_port(0).FixValue(simulator.get_mutable_context(), x0)
+        simulator.get_system().get_input_port(1).FixValue(simulator.get_mutable_context(),
+                                                          np.zeros(7))
+        simulator.AdvanceTo(2.0)
+        return observer.get_estimate_output_port().Eval(
+            observer.GetMyContextFromRoot(simulator.get_context()))[7:]
+
+    best = steady(gains)
+    assert (best <= steady(0.7 * gains) + 1e-12).all()
+    assert (best <= steady(1.4 * gains) + 1e-12).all()
+    assert np.isinf(bound_optimal_gains(M, period=0.005, rate_bound=rho,
+                                        velocity_noise_bound=0.0)).all()
+    with pytest.raises(ValueError, match=r"velocity_noise_bound=-0\.01 must be one value"):
+        bound_optimal_gains(M, period=0.005, rate_bound=rho, velocity_noise_bound=-0.01)
+
+
 # --- 4. a sample of delay ---------------------------------------------------------------------
 
 
 def delayed_joint(predict):
     """One actuated link, a torque driving it into its upper limit q <= 0.5 (margin 0), the
-    filter at dt = 0.05 (class-K 4, 8) and the plant getting each torque one period late;
-    policy "hold" (without the predictor the QPs go infeasible once the limit is passed)."""
+    filter at dt = 0.05 (class-K 10, 20: the approach fast for the period) and the plant
+    getting each torque one period late; policy "hold" (without the predictor the QPs go
+    infeasible once the limit is passed). (With class-K 4, 8 one period of delay does not
+    break the limit.)"""
     builder = DiagramBuilder()
     plant = builder.AddSystem(chain_plant(1))
     mb = MultibodyModel(plant=chain_plant(1), u_min=-30.0, u_max=30.0)
     (upper,) = mb.joint_limit_hocbfs("joint0", lower=-np.inf, upper=0.5,
-                                     class_k=[ClassK.linear(4.0), ClassK.linear(8.0)])
+                                     class_k=[ClassK.linear(10.0), ClassK.linear(20.0)])
     push = builder.AddSystem(ConstantVectorSource([25.0]))
-    delay = builder.AddSystem(DiscreteTimeDelay(0.05, 1, 1))
+    delay = builder.AddSystem(ZeroOrderHold(0.05, 1))  # one period: the filter's u_k from t_k+1
     builder.Connect(delay.get_output_port(), plant.get_actuation_input_port())
     controller = add_safety_filter(builder, model=mb.model, hocbfs=[upper], dt=0.05,
                                    plant_state_port=plant.get_state_output_port(),
