@@ -31,8 +31,10 @@ normal and row as array expressions over the pairs (`rows_at`).
 Each pair is one PlantHOCBF (named "<name>[<sphere>|<other>]"), so the rows
 share the controller's diagnostics with every other barrier; a row source
 that sees their `group` computes them all in one call. With `max_distance`
-only pairs closer than it enter the QP (the others are switched off, as
-SceneGraph's slots are).
+only pairs within it (phi <= max_distance) enter the QP (the others are
+switched off, as SceneGraph's slots are): every pair's distance and normal
+are computed, the rows and the links' Jacobians only of the pairs in range
+(`rows_of`).
 """
 
 from collections.abc import Mapping, Sequence
