@@ -471,10 +471,11 @@ def test_zero_obstacles_leave_the_filter_its_other_rows():
     del plant
 
 
-def test_joint_limits_batched_with_the_spheres_equal_their_own_rows():
+@pytest.mark.parametrize("max_distance", [None, 0.3])
+def test_joint_limits_batched_with_the_spheres_equal_their_own_rows(max_distance):
     mb, _ = panda()
     spheres = mb.sphere_collision_hocbfs(spheres=PANDA_LINK_SPHERES, obstacles=SPHERES,
-                                         d_safe=0.0, class_k=K)
+                                         d_safe=0.0, class_k=K, max_distance=max_distance)
     power = [ClassK.power(1.5, 2.0), ClassK.power(2.5, 0.5)]
     limits = [h for i in (2, 4, 6) for h in mb.joint_limit_hocbfs(f"panda_joint{i}",
                                                                    class_k=power, margin=0.02)]
@@ -493,6 +494,11 @@ def test_joint_limits_batched_with_the_spheres_equal_their_own_rows():
         np.testing.assert_allclose(rows.barrier_c[i], row.c, rtol=1e-13, atol=1e-12)
         np.testing.assert_allclose(rows.psi[psi_at[i]:psi_at[i + 1]], row.psi, rtol=0.0,
                                    atol=1e-12)
+        norm = np.linalg.norm(row.a) or 1.0  # the unit rows: a / |a| u >= -c / |a|
+        np.testing.assert_allclose(rows.G[i], row.a / norm, rtol=0.0, atol=1e-12)
+        np.testing.assert_allclose(rows.h[i], -row.c / norm, rtol=1e-13, atol=1e-12)
+    if max_distance is not None:  # pairs in range and out of it
+        assert 0 < rows.enabled.sum() < len(spheres.hocbfs)
 
 
 def test_a_non_finite_state_is_reported_and_no_control_is_nan():
@@ -542,11 +548,15 @@ def test_a_model_error_on_sphere_rows_is_refused_with_a_clear_message():
                            model_error=AdditiveError(bound=1.0, on="torque"))
 
 
-def test_scene_graph_slots_and_sphere_rows_share_one_controller_and_its_diagnostics():
+@pytest.mark.parametrize("max_distance", [None, 0.3])
+def test_scene_graph_slots_and_sphere_rows_share_one_controller_and_its_diagnostics(
+        max_distance):
+    """Culled or not, the sphere rows and SceneGraph's slots (and their extra diagnostics)
+    in one array row source: the QP of each barrier's own row."""
     box = [("box", Box(0.1, 0.1, 0.1), (0.45, -0.1, 0.45))]
     mb, _ = panda(box + SPHERES, scene_graph=True)
     spheres = mb.sphere_collision_hocbfs(spheres=PANDA_LINK_SPHERES, obstacles=SPHERES,
-                                         d_safe=0.0, class_k=K)
+                                         d_safe=0.0, class_k=K, max_distance=max_distance)
     slots = mb.collision_hocbfs(slots=4, max_distance=0.3, d_safe=0.0, class_k=K,
                                 pairs=[(f"panda::{link}_sphere_{i}", "box")
                                        for link, e in PANDA_LINK_SPHERES.items()
@@ -572,3 +582,5 @@ def test_scene_graph_slots_and_sphere_rows_share_one_controller_and_its_diagnost
     expected = reference.solve(a, c, np.zeros((0, 7)), [], u_nom)
     np.testing.assert_allclose(u, expected.u, rtol=0.0, atol=1e-9)
     assert any(d.active[h.name] for h in slots.hocbfs)  # the box's rows shape it
+    if max_distance is not None:  # some sphere pairs culled, some in the QP
+        assert 0 < sum(on[:len(spheres.hocbfs)]) < len(spheres.hocbfs)

@@ -161,17 +161,17 @@ class PlantArrayRows(PlantRows):
                     self._group_rows(g, state, k, a, c, psi, on, G, h)
                 for rows in self._limits:
                     rows.write(state, k, a, c, psi)
-                for i, h, start, switch in self._singles:
-                    row = h.row_at(state, k[self._slices[i]])
-                    m = h.relative_degree
+                for i, single, start, switch in self._singles:
+                    row = single.row_at(state, k[self._slices[i]])
+                    m = single.relative_degree
                     if row is None:  # a slot with nothing assigned
                         on[switch] = 0.0
                         psi[start:start + m] = np.nan
                         continue
                     psi_i, a[i], c[i], _ = row  # (w: no model error on array rows)
                     psi[start:start + m] = psi_i
-                for h in self._with_extra:
-                    extra.extend(h.extra_at(state))
+                for barrier in self._with_extra:
+                    extra.extend(barrier.extra_at(state))
             except (OverflowError, ZeroDivisionError):  # no finite row: NON_FINITE
                 a[:], c[:], psi[:], G[:], h[:] = np.nan, np.nan, np.nan, np.nan, np.nan
                 extra = [np.nan] * len(self.extra_names)
