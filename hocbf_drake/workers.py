@@ -19,7 +19,7 @@ import multiprocessing
 import multiprocessing.context
 import os
 from collections.abc import Callable, Iterator, Mapping
-from typing import Any, TypeVar
+from typing import Any
 
 __all__ = ["WORKER_ENVIRONMENT", "as_finished", "pool_unless_given", "process_pool"]
 
@@ -65,13 +65,10 @@ def pool_unless_given(executor: concurrent.futures.Executor | None,
         pool.shutdown(cancel_futures=True)
 
 
-Key = TypeVar("Key")
-
-
 def as_finished(executor: concurrent.futures.Executor,
-                calls: Mapping[Key, tuple[Callable[..., Any], tuple[Any, ...]]], *,
-                fail: Callable[[Key, Exception, dict[Key, Any]], Exception],
-                ) -> Iterator[tuple[Key, Any]]:
+                calls: Mapping[Any, tuple[Callable[..., Any], tuple[Any, ...]]], *,
+                fail: Callable[[Any, Exception, dict[Any, Any]], Exception],
+                ) -> Iterator[tuple[Any, Any]]:
     """(key, result) of each call `{key: (fn, args)}` as it finishes on `executor`, in any order.
 
     All are submitted at once. The first call that raises cancels the calls
