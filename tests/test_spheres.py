@@ -269,6 +269,82 @@ def test_culling_keeps_only_the_pairs_in_range_and_solves_their_qp():
     assert np.sum([d.active[n] for n in names]) >= 2 and np.abs(u - u_nom).max() > 1.0
 
 
+# Every kind of obstacle near the arm, for the culling and the rows of a few pairs.
+CULL_WORLD = [*SPHERES, ("table", HalfSpace(), (0.0, 0.0, Z_TABLE)),
+              ("box", Box(*(2 * BOX_HALF)), RigidTransform(TILT, BOX_CENTRE)),
+              ("capsule", Capsule(0.04, 0.3), RigidTransform(TILT, [0.2, 0.35, 0.5]))]
+
+
+def brute_force_distances(plant, x, pairs):
+    """phi of each pair (sphere name, obstacle or sphere name), one at a time: the sphere
+    centres from Drake's kinematics, each shape's own formula (boxes from outside)."""
+    names = [f"{link}:{j}" for link, e in PANDA_LINK_SPHERES.items() for j in range(len(e))]
+    C = centres_along(plant, [x])[0]
+    shapes = {name: (shape, pose) for name, shape, pose in CULL_WORLD}
+    out = []
+    for a, b in pairs:
+        c, r = C[names.index(a)], RADII[names.index(a)]
+        if b in names:
+            out.append(np.linalg.norm(c - C[names.index(b)]) - r - RADII[names.index(b)])
+            continue
+        shape, pose = shapes[b]
+        if isinstance(shape, Sphere):
+            out.append(np.linalg.norm(c - np.array(pose)) - shape.radius() - r)
+        elif isinstance(shape, HalfSpace):
+            out.append(c[2] - Z_TABLE - r)
+        elif isinstance(shape, Box):
+            out.append(box_distance(c[None], BOX_CENTRE, BOX_HALF, R_TILT)[0] - r)
+        else:
+            out.append(capsule_distance(c[None], np.array([0.2, 0.35, 0.5]), 0.15, R_TILT)[0]
+                       - 0.04 - r)
+    return np.array(out)
+
+
+def test_the_culled_pairs_are_exactly_those_at_max_distance_or_beyond_by_brute_force():
+    mb, plant = panda()
+    culled = mb.sphere_collision_hocbfs(spheres=PANDA_LINK_SPHERES, obstacles=CULL_WORLD,
+                                        d_safe=0.0, class_k=K, max_distance=0.2,
+                                        self_collision=True)
+    controller = HocbfClfController(model=mb.model, hocbfs=culled.hocbfs, dt=1e-3,
+                                    use_nominal_control=True, check_initial_state=False)
+    names = [h.name for h in culled.hocbfs]
+    kinds = np.array([b in {n for n, _, _ in CULL_WORLD} for _, b in culled.pairs])
+    for seed in range(4):
+        x = state_near_home(seed, spread=0.4)
+        phi = brute_force_distances(plant, x, culled.pairs)
+        assert np.abs(phi - 0.2).min() > 1e-9  # "< 0.2" and "<= 0.2" are the same set here
+        near = phi < 0.2
+        assert near[kinds].sum() > 0 and near[~kinds].sum() > 0  # obstacles and self pairs
+        state = mb.model.state_at(x)
+        assert np.array_equal(culled.enabled_at(state), near)
+        outside = ~np.array([b == "box" for _, b in culled.pairs]) | (phi > -RADII.min())
+        np.testing.assert_allclose(culled.distances(state)[outside], phi[outside], rtol=0.0,
+                                   atol=1e-12)
+        _, d = filter_update(controller, x, np.zeros(7))
+        margins = np.array([d.margin[n] for n in names])
+        assert np.array_equal(np.isfinite(margins), near)  # in the QP exactly when near
+
+
+def test_rows_of_a_few_pairs_equal_the_rows_of_all_pairs():
+    mb, _ = panda()
+    spheres = mb.sphere_collision_hocbfs(spheres=PANDA_LINK_SPHERES, obstacles=CULL_WORLD,
+                                         d_safe=0.01, class_k=K, self_collision=True)
+    N = len(spheres.pairs)
+    k = np.tile([P1, 1.0, P2, 1.0], (N, 1))
+    rng = np.random.default_rng(3)
+    for seed in range(3):
+        state = mb.model.state_at(state_near_home(seed, spread=0.4))
+        psi, a, c = spheres.rows_at(state, k)
+        # a fresh state for the few pairs: their own path (only their links' Jacobians)
+        few = mb.model.state_at(state.x)
+        pick = rng.choice(N, size=40, replace=False)  # every kind, in no order
+        psi_p, a_p, c_p = spheres.rows_of(few, pick, k[pick])
+        np.testing.assert_allclose(psi_p, psi[pick], rtol=0.0, atol=1e-12)
+        np.testing.assert_allclose(a_p, a[pick], rtol=1e-12, atol=1e-10)
+        np.testing.assert_allclose(c_p, c[pick], rtol=1e-12, atol=1e-9)
+        assert len({b for _, b in np.array(spheres.pairs)[pick]}) > 10
+
+
 def many_row_qp(seed, rows=546):
     """A feasible QP of `rows` unit rows in 7 controls: u_f (inside the torque box) keeps
     every row by a margin, the nominal u_f + a push breaks a few; (G, h, u_nom)."""
@@ -395,10 +471,11 @@ def test_zero_obstacles_leave_the_filter_its_other_rows():
     del plant
 
 
-def test_joint_limits_batched_with_the_spheres_equal_their_own_rows():
+@pytest.mark.parametrize("max_distance", [None, 0.3])
+def test_joint_limits_batched_with_the_spheres_equal_their_own_rows(max_distance):
     mb, _ = panda()
     spheres = mb.sphere_collision_hocbfs(spheres=PANDA_LINK_SPHERES, obstacles=SPHERES,
-                                         d_safe=0.0, class_k=K)
+                                         d_safe=0.0, class_k=K, max_distance=max_distance)
     power = [ClassK.power(1.5, 2.0), ClassK.power(2.5, 0.5)]
     limits = [h for i in (2, 4, 6) for h in mb.joint_limit_hocbfs(f"panda_joint{i}",
                                                                    class_k=power, margin=0.02)]
@@ -417,6 +494,11 @@ def test_joint_limits_batched_with_the_spheres_equal_their_own_rows():
         np.testing.assert_allclose(rows.barrier_c[i], row.c, rtol=1e-13, atol=1e-12)
         np.testing.assert_allclose(rows.psi[psi_at[i]:psi_at[i + 1]], row.psi, rtol=0.0,
                                    atol=1e-12)
+        norm = np.linalg.norm(row.a) or 1.0  # the unit rows: a / |a| u >= -c / |a|
+        np.testing.assert_allclose(rows.G[i], row.a / norm, rtol=0.0, atol=1e-12)
+        np.testing.assert_allclose(rows.h[i], -row.c / norm, rtol=1e-13, atol=1e-12)
+    if max_distance is not None:  # pairs in range and out of it
+        assert 0 < rows.enabled.sum() < len(spheres.hocbfs)
 
 
 def test_a_non_finite_state_is_reported_and_no_control_is_nan():
@@ -466,11 +548,15 @@ def test_a_model_error_on_sphere_rows_is_refused_with_a_clear_message():
                            model_error=AdditiveError(bound=1.0, on="torque"))
 
 
-def test_scene_graph_slots_and_sphere_rows_share_one_controller_and_its_diagnostics():
+@pytest.mark.parametrize("max_distance", [None, 0.3])
+def test_scene_graph_slots_and_sphere_rows_share_one_controller_and_its_diagnostics(
+        max_distance):
+    """Culled or not, the sphere rows and SceneGraph's slots (and their extra diagnostics)
+    in one array row source: the QP of each barrier's own row."""
     box = [("box", Box(0.1, 0.1, 0.1), (0.45, -0.1, 0.45))]
     mb, _ = panda(box + SPHERES, scene_graph=True)
     spheres = mb.sphere_collision_hocbfs(spheres=PANDA_LINK_SPHERES, obstacles=SPHERES,
-                                         d_safe=0.0, class_k=K)
+                                         d_safe=0.0, class_k=K, max_distance=max_distance)
     slots = mb.collision_hocbfs(slots=4, max_distance=0.3, d_safe=0.0, class_k=K,
                                 pairs=[(f"panda::{link}_sphere_{i}", "box")
                                        for link, e in PANDA_LINK_SPHERES.items()
@@ -496,3 +582,5 @@ def test_scene_graph_slots_and_sphere_rows_share_one_controller_and_its_diagnost
     expected = reference.solve(a, c, np.zeros((0, 7)), [], u_nom)
     np.testing.assert_allclose(u, expected.u, rtol=0.0, atol=1e-9)
     assert any(d.active[h.name] for h in slots.hocbfs)  # the box's rows shape it
+    if max_distance is not None:  # some sphere pairs culled, some in the QP
+        assert 0 < sum(on[:len(spheres.hocbfs)]) < len(spheres.hocbfs)
