@@ -444,7 +444,9 @@ class HocbfClfQp:
         rows, bounds = np.asarray(rows, dtype=float), np.asarray(bounds, dtype=float)
         self._given = (rows, bounds)
         self._arrays_stale = self._stale = True
-        if not (np.isfinite(rows).all() and (bounds < inf).all()):  # NaN fails too
+        total = rows.sum()  # as solve_flat: one reduction each, the exact check on overflow
+        if not (total - total == 0.0 and bounds.max(initial=-inf) < inf) and not (
+                np.isfinite(rows).all() and (bounds < inf).all()):  # NaN fails too
             return self._failed(QpStatus.NON_FINITE, "a row is not finite")
         failed = self._set_nominal(u_nominal)
         if failed is not None:
@@ -460,11 +462,13 @@ class HocbfClfQp:
         """Writes the cost's nominal term; a NON_FINITE result if it is not finite, else None."""
         q = self._q
         if u_nominal is not None:
-            u_nominal = np.asarray(u_nominal, dtype=float).reshape(q)
-            if not np.isfinite(u_nominal).all():
+            u = np.asarray(u_nominal, dtype=float).reshape(q).tolist()
+            total = sum(u)
+            if total - total != 0.0 and not all(map(isfinite, u)):  # NaN, inf
                 return self._failed(QpStatus.NON_FINITE, "the nominal control is not finite")
-            self._b[:q] = -2.0 * self._H @ u_nominal
-            self._z0 = (-self._Q_inv @ self._b).tolist()
+            self._b[:q] = -2.0 * self._H @ u
+            # z0 = -Q^-1 b = (u_nom, 0): Q is block diagonal with 2 H beside the slacks'
+            self._z0 = u + [0.0] * self._nc
             self._nominal = True
         elif self._nominal:
             self._b[:] = 0.0

@@ -76,3 +76,27 @@ def test_the_estimators_bound_holds_inside_its_statement_and_fails_outside():
     result, parts, _ = run(outside, nominal_margins=False)
     check = estimate_check(result, parts)
     assert check["estimate_bound_failures"] > 10 and check["estimate_bound_slack"] < -1.0
+
+
+def test_under_velocity_noise_the_estimators_bound_is_many_times_its_true_error():
+    """benchmarks/noise_cost.py's finding, on a short run: with +-0.01 rad/s of velocity noise
+    and an unknown 1.5 kg payload, the observer's bound holds at every step, and on the
+    shoulder and elbow joints (1-4) its median is more than 5x the median of the error it
+    truly makes; without noise the bound there is under a third of it."""
+    noisy = dataclasses.replace(SHORT, filter="estimator", payload_mass=1.5,
+                                payload_mass_max=3.0, velocity_noise=0.01, noise_seed=3,
+                                duration=1.0)
+    medians = {}
+    for name, config in (("noisy", noisy), ("clean", dataclasses.replace(noisy,
+                                                                         velocity_noise=0.0))):
+        result, parts, _ = run(config, nominal_margins=False)
+        t, tau = torque_error(result, parts)
+        t_estimate, estimate = parts["estimate"]
+        j = np.searchsorted(t_estimate, t + 1e-9, side="right") - 1
+        error = np.abs(tau - estimate[j, :7])
+        bound = estimate[j, 7:]
+        assert (error <= bound).all()
+        medians[name] = np.median(bound, axis=0)[:4], np.median(error, axis=0)[:4]
+    bound, error = medians["noisy"]
+    assert (bound > 5.0 * error).all(), (bound, error)
+    assert (3.0 * medians["clean"][0] < bound).all(), medians

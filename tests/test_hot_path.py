@@ -293,6 +293,44 @@ def test_a_bound_out_of_range_is_non_finite_before_a_solver(capfd):
     assert out == "" and err == ""
 
 
+@pytest.mark.parametrize("entry, nominal, status", [
+    ((3, 1, np.nan), [0.0, 0.0], QpStatus.NON_FINITE),  # a NaN coefficient
+    ((5, 0, np.inf), [0.0, 0.0], QpStatus.NON_FINITE),
+    ((7, None, np.nan), [0.0, 0.0], QpStatus.NON_FINITE),  # a NaN bound
+    ((7, None, np.inf), [0.0, 0.0], QpStatus.NON_FINITE),  # a bound no control can meet
+    ((7, None, -np.inf), [0.0, 0.0], QpStatus.SOLVED),  # -inf switches the row off
+    (None, [np.nan, 0.0], QpStatus.NON_FINITE),
+    (None, [0.0, -np.inf], QpStatus.NON_FINITE),
+    ((0, 0, 1e308), [0.0, 0.0], QpStatus.SOLVED),  # finite rows whose sum overflows
+    (None, [1e308, 1e308], QpStatus.SOLVED),  # a finite nominal whose sum overflows
+])
+def test_many_rows_are_checked_finite_entry_by_entry(entry, nominal, status):
+    # more than MANY_ROWS rows take the array path; its checks are one reduction each, and
+    # an overflowing sum of finite entries is decided entry by entry
+    n = 60
+    angles = np.linspace(0.0, np.pi, n)
+    rows = np.column_stack([np.cos(angles), np.sin(angles)])  # unit rows: u . r >= -1 - i
+    bounds = -1.0 - np.arange(n, dtype=float)
+    bounds[0] = -np.inf  # (switched off: a huge entry there leaves u_nom the answer)
+    if entry is None:  # the nominal alone: every row off
+        bounds[:] = -np.inf
+    else:
+        i, j, value = entry
+        if j is None:
+            bounds[i] = value
+        else:
+            rows[i, j] = value
+            if value == 1e308:
+                rows[i, 1] = value
+    qp = HocbfClfQp(num_controls=2, num_barriers=n, slack_weights=[], u_min=[-1e309] * 2,
+                    u_max=[1e309] * 2)
+    result = qp.solve_arrays(rows, bounds, nominal)
+    assert result.status == status
+    if status == QpStatus.SOLVED:
+        assert result.u.tolist() == list(map(float, nominal))  # every row on holds at u_nom
+        assert result.solver == "active_set"
+
+
 # ------------------------------------------------------------- diagnostics and messages
 def test_diagnostics_name_who_answered_and_the_blocks_match_the_indices():
     _, diag = filter_update(acc_controller(), np.array(FEASIBLE_ACC))
