@@ -237,7 +237,7 @@ class HocbfClfQp:
         Q = np.zeros((n, n))
         Q[:q, :q] = 2.0 * H
         Q[q:, q:] = 2.0 * np.diag(w)
-        self._Q, self._Q_inv = Q, np.linalg.inv(Q)
+        self._Q = Q
         self._b = np.zeros(n)
         # G z >= h: the HOCBF and CLF rows (updated per step), then the finite bounds.
         lower = np.flatnonzero(np.isfinite(self._u_min))
