@@ -158,10 +158,9 @@ class SphereCollision:
             ib.append(b)
         self.pairs = pairs
         self._kind_blocks = kind_blocks
-        # every block of pairs, self pairs last, and where each starts (then the end)
+        # every block of pairs, self pairs last
         self._blocks = kind_blocks + ([("self", slice(self._self_start, len(pairs)), None)]
                                       if self_pairs else [])
-        self._block_starts = np.array([b.start for _, b, _ in self._blocks] + [len(pairs)])
         self._ia, self._ib = np.array(ia, dtype=int), np.array(ib, dtype=int)
         self._self_a, self._self_b = self._ia[self._self_start:], self._ib[self._self_start:]
         # per pair the radii to subtract from the centres' distance: r_a + r_b of two spheres
@@ -177,7 +176,7 @@ class SphereCollision:
                 self._fixed_normals[:, block] = data[2].reshape(3, -1)
         link_index = np.repeat(np.arange(len(self._frames)),
                                [len(range(len(self._links))[at]) for _, _, at in self._frames])
-        # per pair: the links of its spheres as bits, the b side (0 when fixed), 1.0 if it moves
+        # per pair: the links of its spheres (both sides where b is a robot sphere) as bits
         self._pair_links = (np.left_shift(1, link_index[self._ia])
                             | np.where(self._ib >= 0, np.left_shift(1, link_index[
                                 np.maximum(self._ib, 0)]), 0))
