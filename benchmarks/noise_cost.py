@@ -16,7 +16,7 @@ setting (the campaign's own draws):
   arm with its payload known;
 - the estimator filter (MomentumObserver, bound-optimal gains), whose bound
   E carries `alpha 2 |M| dv / dt` of worst-case noise: per joint, its median
-  over the run against the torque error it must cover (`torque_error`: the
+  over the run against the torque error it must cover (`estimate_steps`: the
   true |tau_ext - r| at every plant step, median and largest).
 
     python benchmarks/noise_cost.py [--duration 10]
@@ -29,7 +29,7 @@ import time
 
 import numpy as np
 
-from hocbf_drake.scenarios.arm import run, torque_error, tracking_rms
+from hocbf_drake.scenarios.arm import estimate_steps, run, tracking_rms
 from hocbf_drake.scenarios.robust_campaign import COM_CENTER, PAYLOADS, SETTINGS, draw_cases
 
 
@@ -75,11 +75,9 @@ def main(argv=None):
               f"that of the arm with its payload known ({rms['known robust']:.4f}, "
               f"{rms['nominal']:.4f}, {rms['known nominal']:.4f} rad)")
         parts, result = estimator
-        t, tau = torque_error(result, parts)
-        t_estimate, estimate = parts["estimate"]
-        j = np.searchsorted(t_estimate, t + 1e-9, side="right") - 1
-        error = np.abs(tau - estimate[j, :7])
-        bound = np.median(estimate[j, 7:], axis=0)
+        _, tau, r, bound = estimate_steps(result, parts)
+        error = np.abs(tau - r)
+        bound = np.median(bound, axis=0)
         print("   joint:                    " + " ".join(f"{k + 1:>6d}" for k in range(7)))
         print("   E median (N m)            " + " ".join(f"{v:6.2f}" for v in bound))
         print("   |tau_ext - r| median      " + " ".join(

@@ -13,6 +13,7 @@ from hocbf_drake.scenarios.arm import (
     SWEEP,
     ArmConfig,
     estimate_check,
+    estimate_steps,
     run,
     torque_error,
 )
@@ -90,11 +91,8 @@ def test_under_velocity_noise_the_estimators_bound_is_many_times_its_true_error(
     for name, config in (("noisy", noisy), ("clean", dataclasses.replace(noisy,
                                                                          velocity_noise=0.0))):
         result, parts, _ = run(config, nominal_margins=False)
-        t, tau = torque_error(result, parts)
-        t_estimate, estimate = parts["estimate"]
-        j = np.searchsorted(t_estimate, t + 1e-9, side="right") - 1
-        error = np.abs(tau - estimate[j, :7])
-        bound = estimate[j, 7:]
+        _, tau, r, bound = estimate_steps(result, parts)
+        error = np.abs(tau - r)
         assert (error <= bound).all()
         medians[name] = np.median(bound, axis=0)[:4], np.median(error, axis=0)[:4]
     bound, error = medians["noisy"]

@@ -76,7 +76,7 @@ from hocbf_drake.robust import AdditiveError, PayloadError, SampledDataError
 from hocbf_drake.systems.momentum_observer import MomentumObserver, bound_optimal_gains
 
 __all__ = ["FILTERS", "HAND", "HAND_RADIUS", "SWEEP", "ArmConfig", "arm_hocbfs", "build",
-           "control_plant", "estimate_check",
+           "control_plant", "estimate_check", "estimate_steps",
            "initial_context", "model_errors", "outcome", "run", "run_unfiltered",
            "torque_error", "tracking_rms"]
 
@@ -498,15 +498,21 @@ def torque_error(result, parts):
     return grid[:-1], tau
 
 
-def estimate_check(result, parts):
-    """How the estimator's stated bound did along a run: {"estimate_bound_failures" (plant
-    steps with `|tau_ext - r_k| > E_k` at some joint, (r_k, E_k) the observer's output for the
-    period holding the step, tau_ext from `torque_error`), "estimate_bound_slack" (the least
-    `E_k - |tau_ext - r_k|`, N m)}."""
+def estimate_steps(result, parts):
+    """The torque error at each plant step and the estimator's output for the period holding
+    it: (t, tau_ext from `torque_error`, r_k, E_k), each but t N x 7."""
     t, tau = torque_error(result, parts)
     t_estimate, estimate = parts["estimate"]
     j = np.searchsorted(t_estimate, t + 1e-9, side="right") - 1
-    slack = estimate[j, 7:] - np.abs(tau - estimate[j, :7])
+    return t, tau, estimate[j, :7], estimate[j, 7:]
+
+
+def estimate_check(result, parts):
+    """How the estimator's stated bound did along a run: {"estimate_bound_failures" (plant
+    steps with `|tau_ext - r_k| > E_k` at some joint, `estimate_steps`),
+    "estimate_bound_slack" (the least `E_k - |tau_ext - r_k|`, N m)}."""
+    _, tau, r, bound = estimate_steps(result, parts)
+    slack = bound - np.abs(tau - r)
     return {"estimate_bound_failures": int(np.count_nonzero((slack < 0).any(axis=1))),
             "estimate_bound_slack": float(slack.min())}
 
