@@ -1,18 +1,17 @@
 """Throughput of the parameterization search (Algorithm 1) on 1 and 2 workers.
 
 Prints closed-loop simulations per second of `parameterization_method` on
-a process pool of 1 and of 2 workers (same seed, same samples, so the same
-runs), the speed-up and the scaling efficiency, against a serial run in this
-process as the baseline. The pools are started and warmed first (each worker
-builds its Diagram once), so the figures are the search itself.
+a process pool of 1 and of 2 workers (`hocbf_drake.workers.process_pool`,
+the pool the search starts itself; same seed, same samples, so the same
+runs), the speed-up and the scaling efficiency, against a serial run in
+this process as the baseline. The pools are started and warmed first (each
+worker builds its Diagram once), so the figures are the search itself.
 
     python benchmarks/search.py [--samples 120] [--iterations 3] [--form squared]
 """
 
 import argparse
-import concurrent.futures
 import importlib.metadata
-import multiprocessing
 import os
 import platform
 import sys
@@ -20,6 +19,7 @@ import time
 
 from hocbf_drake.parameterization import SerialExecutor, parameterization_method
 from hocbf_drake.scenarios.robot import RobotConfig, RobotScenario
+from hocbf_drake.workers import process_pool
 
 
 def _warm(scenario):
@@ -53,9 +53,8 @@ def throughput(scenario, args, *, workers=(1, 2)):
     _warm(scenario)
     wall, serial = timed_search(scenario, SerialExecutor(), args)
     rows.append(("serial, this process", 1, wall, serial))
-    context = multiprocessing.get_context("spawn")
     for n in workers:
-        with concurrent.futures.ProcessPoolExecutor(max_workers=n, mp_context=context) as pool:
+        with process_pool(n) as pool:  # the pool the search starts itself
             pids = set(pool.map(_warm, [scenario] * (4 * n)))
             wall, result = timed_search(scenario, pool, args)
         if result.samples != serial.samples:
