@@ -202,14 +202,15 @@ def figure(t, d, t_nominal, d_nominal, config, path):
     fig.savefig(path)
 
 
-def rows_in_range(spheres, x, config):
-    """(rows in the QP per state, least psi_1 of the pairs as they come within range).
+def rows_in_range(spheres, x, config, limits):
+    """(rows in the QP per state, least psi_1 of the pairs as they come within range);
+    `limits` the number of the other rows, always in the QP (the joint limits).
 
     psi_1 = phidot + p1 (phi - d_safe) (eq. 10) at the first state where a
     pair is in range (phi <= max_distance) after one where it was not (+inf
     if none enters).
     """
-    model, limits = spheres.model, 28  # the joint position and speed limits
+    model = spheres.model
     phi = np.array([spheres.distances(model.state_at(xk)) for xk in x])
     if config.max_distance is None:
         return np.full(len(x), phi.shape[1] + limits), np.inf
@@ -249,7 +250,8 @@ def main(argv=None):
     sampled = x[np.searchsorted(t, parts["status_logger"].FindLog(context).sample_times())]
     count = min(config.replay, len(sampled))
     update = replay_updates(parts, sampled[:count], nominal[:count])
-    in_qp, least_psi1 = rows_in_range(spheres, x, config)
+    in_qp, least_psi1 = rows_in_range(spheres, x, config,
+                                      len(parts["hocbfs"]) - len(spheres.hocbfs))
     result = {
         "rows": len(parts["hocbfs"]),
         "sphere_rows": len(spheres.hocbfs),

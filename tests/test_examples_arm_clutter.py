@@ -40,7 +40,8 @@ def test_the_filter_keeps_the_distance_and_the_nominal_collides(clutter):
     least = gaps.min()
     assert least >= summary["min_distance_filtered"] - 1e-12
     # the rows in the QP at those steps: the pairs within max_distance and the 28 limits
-    counted = clutter["module"].rows_in_range(spheres, clutter["x"][::5], config)[0]
+    others = len(clutter["parts"]["filter"].hocbfs) - len(spheres.hocbfs)  # as main counts
+    counted = clutter["module"].rows_in_range(spheres, clutter["x"][::5], config, others)[0]
     assert np.array_equal(counted, 28 + (gaps <= config.max_distance).sum(axis=1))
     assert least <= summary["min_distance_filtered"] + 0.01  # every 5th step: close to it
     assert summary["min_distance_filtered"] == pytest.approx(
