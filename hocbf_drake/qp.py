@@ -238,7 +238,6 @@ class HocbfClfQp:
         Q[:q, :q] = 2.0 * H
         Q[q:, q:] = 2.0 * np.diag(w)
         self._Q = Q
-        self._b = np.zeros(n)
         # G z >= h: the HOCBF and CLF rows (updated per step), then the finite bounds.
         lower = np.flatnonzero(np.isfinite(self._u_min))
         upper = np.flatnonzero(np.isfinite(self._u_max))
@@ -255,7 +254,7 @@ class HocbfClfQp:
         u = prog.NewContinuousVariables(q, "u")
         delta = prog.NewContinuousVariables(nc, "delta")
         z = np.concatenate([u, delta])
-        self._cost = prog.AddQuadraticCost(Q, self._b, z, is_convex=True).evaluator()
+        self._cost = prog.AddQuadraticCost(Q, np.zeros(n), z, is_convex=True).evaluator()
         self._constraint = None
         self._many = rows > MANY_ROWS
         if rows:
@@ -284,7 +283,6 @@ class HocbfClfQp:
             self._exact = ActiveSetQp(Q, rows, bounds, zeros=zeros) if active_set else None
             self._general = ActiveSetQp(Q, rows, bounds)  # any rows: the polish, other layouts
         self._z0 = [0.0] * n
-        self._nominal = False  # True while b holds a nominal control's term
         self._warm: list[int] = []
         # the last rows and bounds, flat lists (solve_flat)
         self._given: tuple[Sequence[float] | np.ndarray, Sequence[float] | np.ndarray] = ([], [])
@@ -313,7 +311,7 @@ class HocbfClfQp:
             cost is dropped.
         """
         self._sync_arrays()
-        return self._Q.copy(), self._b.copy(), self._G.copy(), self._h.copy()
+        return self._Q.copy(), self._linear_cost(), self._G.copy(), self._h.copy()
 
     @property
     def solvers(self) -> list[tuple[str, SolverInterface, SolverOptions]]:
@@ -459,22 +457,22 @@ class HocbfClfQp:
         return self._solve_with_solvers()
 
     def _set_nominal(self, u_nominal):
-        """Writes the cost's nominal term; a NON_FINITE result if it is not finite, else None."""
+        """Sets the cost's nominal term (z0); a NON_FINITE result if it is not finite, else None."""
         q = self._q
         if u_nominal is not None:
             u = np.asarray(u_nominal, dtype=float).reshape(q).tolist()
             total = sum(u)
             if total - total != 0.0 and not all(map(isfinite, u)):  # NaN, inf
                 return self._failed(QpStatus.NON_FINITE, "the nominal control is not finite")
-            self._b[:q] = -2.0 * self._H @ u
-            # z0 = -Q^-1 b = (u_nom, 0): Q is block diagonal with 2 H beside the slacks'
+            # the cost's unconstrained optimum z0 = (u_nom, 0) (b = -Q z0: `_linear_cost`)
             self._z0 = u + [0.0] * self._nc
-            self._nominal = True
-        elif self._nominal:
-            self._b[:] = 0.0
+        else:
             self._z0 = [0.0] * len(self._z0)
-            self._nominal = False
         return None
+
+    def _linear_cost(self):
+        """b of the cost `0.5 z^T Q z + b^T z`: -Q z0 (-2 H u_nom beside the slacks' zeros)."""
+        return -(self._Q @ np.asarray(self._z0))
 
     def _sync_arrays(self):
         """Writes the last rows and bounds into G and h."""
@@ -524,7 +522,7 @@ class HocbfClfQp:
         nr = self._rows
         self._sync_arrays()
         lower = self._presolve(self._G, self._h)
-        self._cost.UpdateCoefficients(self._Q, self._b)
+        self._cost.UpdateCoefficients(self._Q, self._linear_cost())
         if self._constraint is not None:
             if self._many:  # sparse: the rows the presolve drops (and rows off) left empty
                 A = np.where(np.isfinite(lower)[:, None], self._G[:nr], 0.0)
