@@ -157,7 +157,7 @@ class _Split:
         self.times = {"kinematics": [], "row source": [], "QP": []}
         clock = time.perf_counter
         source, qp = controller._rows, controller.qp
-        kinematics = spheres._spheres_at
+        kinematics = spheres._products
         spent = [0.0]
 
         def timed_kinematics(state, links=None):
@@ -180,14 +180,14 @@ class _Split:
             self.times["QP"].append(clock() - t0)
             return out
 
-        spheres._spheres_at = timed_kinematics
+        spheres._products = timed_kinematics
         self._spheres = spheres
         controller._rows = _Callable(timed_source, source)
         controller.qp.solve_arrays = timed_qp
         self._controller, self._source = controller, source
 
     def close(self):
-        del self._spheres._spheres_at
+        del self._spheres._products
         del self._controller.qp.solve_arrays
         self._controller._rows = self._source
 

@@ -179,7 +179,8 @@ class ActiveSetQp:
         S = sorted({i for i in start if i >= nv or h[i] > -inf})
         steps = self._steps
         added = None  # (the row just added, the set before it, that set's step output)
-        opposite, swapped = self._opposite, set[int]()  # swapped: bounds that brought theirs in
+        opposite = self._opposite
+        swapped: set[int] = set()  # bounds that brought theirs in
         for count in range(1, self._max_steps + 1):
             key = tuple(S)
             step = steps.get(key)
@@ -471,6 +472,12 @@ class ManyRowsActiveSetQp(ActiveSetQp):
     The k x k system is solved on lists (k is a few rows; numpy's call costs
     more than the arithmetic). Nothing is generated; the same codes,
     tolerances and certificate.
+
+    With Q diagonal, the point the bound rows clip z0 to is the optimum
+    wherever it keeps every given row (KKT: the clipped bounds' multipliers
+    are `sign Q_cc (z_c - z0_c) > 0`, the rest 0): where the start holds no
+    given row (the filter was idle, or only at a bound), that one product is
+    tried before any step.
     """
 
     compiles = False  # a set's step is a closure over arrays: made on first use, always
@@ -483,12 +490,47 @@ class ManyRowsActiveSetQp(ActiveSetQp):
         self._Q_inv_array = np.array(self._q_inv)
         self._bound_matrix = np.array(self._bound_rows, dtype=float).reshape(-1, n)
         self._bound_values = np.array(self._bound_h, dtype=float)
+        self._box = self._bound_box(n) if self._diagonal else None
+
+    def _bound_box(self, n):
+        """(low, high, columns, weights) of the box the bound rows make, or None (empty):
+        weights `sign Q_cc` per bound row, columns its variable's."""
+        low, high = np.full(n, -np.inf), np.full(n, np.inf)
+        for c, sign, value in self._bounds:  # sign z_c >= value
+            if sign > 0:
+                low[c] = max(low[c], value)
+            else:
+                high[c] = min(high[c], -value)
+        if not (low <= high).all():
+            return None
+        columns = np.array([c for c, _, _ in self._bounds], dtype=int)
+        weights = np.array([sign * self._Q[c][c] for c, sign, _ in self._bounds])
+        return low, high, columns, weights
+
+    def _clipped(self, G, h, z0, box):
+        """The Certificate of z0 clipped to the bound box, or None if it breaks a given row."""
+        low, high, columns, weights = box
+        z = np.minimum(np.maximum(z0, low), high)
+        r = G @ z - h
+        if not r.min(initial=np.inf) >= 0.0:  # a given row the clip breaks (NaN too)
+            return None
+        moved = (z - z0).take(columns)  # per bound row, its variable's move (0: not clipped)
+        rb = self._bound_matrix @ z - self._bound_values
+        held = (moved != 0.0) & (rb == 0.0)
+        return Certificate(z.tolist(), (np.flatnonzero(held) + self._nv).tolist(),
+                           (weights * moved)[held].tolist(), np.concatenate([r, rb]), 1)
 
     def solve(self, G, h, z0, start=()):
         """As ActiveSetQp.solve, G a num_rows x n array, h and z0 arrays (see the class)."""
+        z0 = np.asarray(z0, dtype=float)
+        box = self._box
+        if box is not None and not any(i < self._nv for i in start):
+            clipped = self._clipped(G, h, z0, box)
+            if clipped is not None:
+                return clipped
         rows = np.concatenate([G, self._bound_matrix])
         bounds = np.concatenate([h, self._bound_values])
-        out = super().solve(rows, bounds, np.asarray(z0, dtype=float), start)
+        out = super().solve(rows, bounds, z0, start)
         if out is not None:
             out.z = out.z.tolist()
         return out

@@ -16,7 +16,7 @@ import pytest
 from pydrake.symbolic import Variable
 
 from hocbf_drake import CLF, HOCBF, ClassK, ControlAffineModel, InfeasibleQpError, QpStatus
-from hocbf_drake.active_set import ActiveSetQp
+from hocbf_drake.active_set import ActiveSetQp, ManyRowsActiveSetQp
 from hocbf_drake.diagrams.acc import acc_clf, acc_hocbf, acc_model
 from hocbf_drake.qp import HocbfClfQp, QpSolver, unit_rows
 from hocbf_drake.scenarios.acc import AccConfig
@@ -118,6 +118,74 @@ def test_bound_rows_in_the_set_with_a_coupled_cost_give_the_exact_optimum():
         checked += tried
         bounds_in_start += with_bounds
     assert checked == 1040 and bounds_in_start == 976  # 8 feasible QPs x 130 starts
+
+
+def box_rows(rng, rows, n, low, high, margin):
+    """`rows` unit rows that the point clip(z0) of the box keeps by `margin` or more."""
+    G = rng.normal(size=(rows, n))
+    G /= np.linalg.norm(G, axis=1)[:, None]
+    return G, G @ rng.uniform(low, high) - rng.uniform(margin, 2.0 * margin, rows)
+
+
+def bound_rows(low, high):
+    """ActiveSetQp's bound rows of the box low <= z <= high: (column, sign, value)."""
+    return ([(j, 1.0, float(v)) for j, v in enumerate(low)]
+            + [(j, -1.0, -float(v)) for j, v in enumerate(high)])
+
+
+def test_many_rows_the_clipped_nominal_is_certified_in_one_step_where_it_keeps_every_row():
+    # Q diagonal, bound rows a box: z0 clipped to the box is the optimum wherever it keeps
+    # every row; its active set is the clipped bounds, each multiplier sign Q_cc (z_c - z0_c)
+    rng = np.random.default_rng(3)
+    n, rows = 4, 60
+    low, high = -np.ones(n), np.ones(n)
+    Q = np.diag(rng.uniform(0.5, 4.0, n))
+    step = ManyRowsActiveSetQp(Q, rows, bound_rows(low, high))
+    z0 = np.array([2.5, -0.3, -1.7, 0.9])  # above the box in z_0, below it in z_2
+    G, h = box_rows(rng, rows, n, low, high, margin=3.0)
+    clipped = np.clip(z0, low, high)
+    assert (G @ clipped - h).min() > 0.0
+    certificate = step.solve(G, h, z0, [])
+    assert certificate.steps == 1
+    np.testing.assert_array_equal(certificate.z, clipped)
+    assert certificate.active == [rows + 2, rows + n + 0]  # z_2 >= -1 and z_0 <= 1
+    np.testing.assert_allclose(certificate.multipliers,
+                               [Q[2, 2] * (-1.0 + 1.7), -Q[0, 0] * (1.0 - 2.5)], rtol=1e-15)
+    b = -Q @ z0
+    G_all = np.vstack([G, np.eye(n), -np.eye(n)])
+    h_all = np.concatenate([h, low, -high])
+    primal, stationarity = kkt_certificate(Q, b, G_all, h_all, np.array(certificate.z))
+    assert primal == 0.0 and stationarity <= 1e-12
+    # the rows of a warm start that holds a given row are stepped from as before: the same z
+    again = step.solve(G, h, z0, [5, rows + 1])
+    assert again.steps >= 2
+    np.testing.assert_allclose(again.z, clipped, rtol=0.0, atol=1e-12)
+
+
+def test_many_rows_a_row_the_clip_breaks_and_a_coupled_cost_are_stepped_to_the_exact_optimum():
+    rng = np.random.default_rng(4)
+    n = 3
+    low, high = -np.ones(n), np.ones(n)
+    z0 = np.array([1.8, -0.2, 0.4])
+    # a row the clipped point (1, -0.2, 0.4) breaks: z_1 >= 0.5
+    G = np.vstack([box_rows(rng, 2, n, low, high, margin=3.0)[0], [[0.0, 1.0, 0.0]]])
+    h = np.concatenate([box_rows(rng, 2, n, low, high, margin=3.0)[1] - 10.0, [0.5]])
+    A = rng.normal(size=(n, n))
+    for Q in (np.diag([1.0, 2.0, 3.0]), A @ A.T + 0.5 * np.eye(n)):  # diagonal, coupled
+        step = ManyRowsActiveSetQp(Q, len(h), bound_rows(low, high))
+        b = -Q @ z0
+        reference = solve_exactly(Q, b, np.vstack([G, np.eye(n), -np.eye(n)]),
+                                  np.concatenate([h, low, -high]))
+        certificate = step.solve(G, h, z0, [])
+        np.testing.assert_allclose(certificate.z, reference, rtol=0.0, atol=1e-12)
+        assert not np.allclose(reference, np.clip(z0, low, high))
+    # coupled, with no given row binding: the clip is not the optimum, and is not taken
+    G_far, h_far = G[:2], h[:2]
+    certificate = step.solve(G_far, h_far, z0, [])
+    reference = solve_exactly(Q, -Q @ z0, np.vstack([G_far, np.eye(n), -np.eye(n)]),
+                              np.concatenate([h_far, low, -high]))
+    np.testing.assert_allclose(certificate.z, reference, rtol=0.0, atol=1e-12)
+    assert np.abs(reference - np.clip(z0, low, high)).max() > 0.05
 
 
 @pytest.mark.parametrize("generated", [True, False])

@@ -496,9 +496,13 @@ def test_joint_limits_batched_with_the_spheres_equal_their_own_rows(max_distance
                                    atol=1e-12)
         norm = np.linalg.norm(row.a) or 1.0  # the unit rows: a / |a| u >= -c / |a|
         np.testing.assert_allclose(rows.G[i], row.a / norm, rtol=0.0, atol=1e-12)
-        np.testing.assert_allclose(rows.h[i], -row.c / norm, rtol=1e-13, atol=1e-12)
+        off = rows.off is not None and rows.off[i]  # out of range: a zero row, bound -inf
+        assert off == (h.switchable and np.isnan(row.psi).all())
+        np.testing.assert_allclose(rows.h[i], -np.inf if off else -row.c / norm, rtol=1e-13,
+                                   atol=1e-12)
     if max_distance is not None:  # pairs in range and out of it
         assert 0 < rows.enabled.sum() < len(spheres.hocbfs)
+        assert rows.psi_off == 2 * (len(spheres.hocbfs) - rows.enabled.sum())
 
 
 def test_a_non_finite_state_is_reported_and_no_control_is_nan():
@@ -513,6 +517,36 @@ def test_a_non_finite_state_is_reported_and_no_control_is_nan():
     u, d = filter_update(controller, x, np.ones(7))
     assert d.status == QpStatus.NON_FINITE and d.held
     assert np.isfinite(u).all()
+
+
+def test_a_pair_in_range_with_no_normal_is_non_finite_and_pairs_out_of_range_are_off():
+    # an obstacle centred on a robot sphere's centre: phi is finite, but the normal and so
+    # psi_1 are 0 / 0; the source leaves every pair out of range at bound -inf, psi NaN
+    mb, plant = panda()
+    x = np.concatenate([PANDA_HOME, np.zeros(7)])
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, PANDA_HOME)
+    centre = PANDA_LINK_SPHERES["panda_link4"][0][0]
+    world = plant.CalcPointsPositions(context, plant.GetFrameByName("panda_link4"),
+                                      np.reshape(centre, (3, 1)), plant.world_frame()).ravel()
+    statuses = {}
+    for shift in (0.0, 0.3):  # on the centre; clear of the sphere by 0.3 - r - 0.02 m
+        ball = ("ball", Sphere(0.02), world + np.array([0.0, shift, 0.0]))
+        collision = mb.sphere_collision_hocbfs(spheres=PANDA_LINK_SPHERES, obstacles=[ball],
+                                               d_safe=0.0, class_k=K, max_distance=0.3)
+        controller = HocbfClfController(model=mb.model, hocbfs=collision.hocbfs, dt=1e-3,
+                                        use_nominal_control=True, infeasibility_policy="hold",
+                                        check_initial_state=False)
+        u, d = filter_update(controller, x, np.ones(7))
+        statuses[shift] = d.status
+        assert np.isfinite(u).all()
+        near = collision.distances(mb.model.state_at(x)) <= 0.3
+        assert 0 < near.sum() < len(near)
+        for h, in_range in zip(collision.hocbfs, near, strict=True):
+            assert np.isnan(d.psi[h.name]).all() != in_range
+            if d.status == QpStatus.SOLVED:
+                assert np.isfinite(d.margin[h.name]) == in_range
+    assert statuses == {0.0: QpStatus.NON_FINITE, 0.3: QpStatus.SOLVED}
 
 
 def test_tabletop_obstacles_are_the_example_s_draw():

@@ -25,35 +25,49 @@ __all__ = ["PlantArrayRows", "RowArrays"]
 class RowArrays:
     """Every row of the QP at one state as arrays (RowValues' attributes, without `values`).
 
-    A switchable row that is off is a zero row (G = 0, h = 0, psi NaN); the
-    controller sets its bound to -inf.
+    A switchable row that is off is a zero row with the bound -inf (G = 0, h =
+    -inf: it holds for every u) and psi NaN, as the QP takes it.
 
     Attributes:
         G, h: the unit-norm rows (nb x q) and their bounds (nb).
         psi: every HOCBF's psi_0..psi_{m-1}, barrier after barrier.
+        off: a mask over the HOCBFs of the rows switched off, or None (none is).
+        psi_off: the number of psi entries of the rows switched off (each NaN).
         enabled: 1.0 or 0.0 per switchable HOCBF (its row applies where > 0.5).
         barrier_a, barrier_c: the rows `a . u + c >= 0` as derived.
         extra: the extra diagnostics values.
         layout: the RowLayout (sizes).
     """
 
-    __slots__ = ("G", "barrier_a", "barrier_c", "enabled", "extra", "h", "layout", "psi")
+    __slots__ = ("G", "_switchable", "barrier_a", "barrier_c", "extra", "h", "layout", "off",
+                 "psi", "psi_off")
 
-    def __init__(self, layout, *, G, h, psi, enabled, barrier_a, barrier_c, extra):
+    def __init__(self, layout, *, G, h, psi, off, psi_off, switchable, barrier_a, barrier_c,
+                 extra):
         self.layout = layout
-        self.G, self.h, self.psi, self.enabled = G, h, psi, enabled
+        self.G, self.h, self.psi = G, h, psi
+        self.off, self.psi_off, self._switchable = off, psi_off, switchable
         self.barrier_a, self.barrier_c, self.extra = barrier_a, barrier_c, extra
+
+    @property
+    def enabled(self) -> np.ndarray:
+        if self.off is None:
+            return np.ones(self._switchable.size)
+        return (~self.off.take(self._switchable)).astype(float)
 
 
 class _Group:
     """Where a group's pairs sit among the controller's HOCBFs, psi and class-K parameters."""
 
-    def __init__(self, group, members, slices, psi_starts, switch_of):
+    def __init__(self, group, members, slices, psi_starts):
         positions = np.array([i for i, _ in members])
         self.group = group
         self.index = np.array([h.group_index for _, h in members])
         self.all = (len(members) == len(group.pairs)
                     and np.array_equal(self.index, np.arange(len(group.pairs))))
+        # the rows of pairs in range (ascending where the members are: no sort)
+        self.rows_of = (group._rows_ascending if (np.diff(self.index) > 0).all()
+                        else group.rows_of)
         contiguous = np.array_equal(positions, np.arange(positions[0], positions[0]
                                                          + positions.size))
         self.rows = (slice(int(positions[0]), int(positions[-1]) + 1) if contiguous
@@ -63,11 +77,7 @@ class _Group:
         psi = np.array([[psi_starts[i], psi_starts[i] + 1] for i in positions]).ravel()
         self.psi = (slice(int(psi[0]), int(psi[-1]) + 1) if np.array_equal(
             psi, np.arange(psi[0], psi[0] + psi.size)) else psi)
-        switch = np.array([switch_of[i] for i in positions]) if members[0][1].switchable \
-            else None
-        self.switch = (slice(int(switch[0]), int(switch[-1]) + 1) if switch is not None
-                       and np.array_equal(switch, np.arange(switch[0], switch[0] + switch.size))
-                       else switch)
+        self.culled = members[0][1].switchable  # only pairs within max_distance in the QP
 
 
 class _LimitRows:
@@ -122,7 +132,6 @@ class PlantArrayRows(PlantRows):
     def __init__(self, model, hocbfs):
         super().__init__(model, hocbfs)
         starts = np.cumsum([0] + [h.relative_degree for h in self._hocbfs])
-        switch_of = {int(i): j for j, i in enumerate(self.switchable)}
         members: dict[int, list[tuple[int, SpherePairHOCBF]]] = {}
         limits: dict[int, list[tuple[int, PlantHOCBF]]] = {1: [], 2: []}
         self._singles = []
@@ -133,8 +142,8 @@ class PlantArrayRows(PlantRows):
             elif _batchable_limit(h):
                 limits[h.relative_degree].append((i, h))
             else:
-                self._singles.append((i, h, starts[i], switch_of.get(i)))
-        self._groups = [_Group(m[0][1].group, m, self._slices, starts, switch_of)
+                self._singles.append((i, h, starts[i]))
+        self._groups = [_Group(m[0][1].group, m, self._slices, starts)
                         for m in members.values()]
         self._limits = [_LimitRows(m, self._slices, starts, degree)
                         for degree, m in limits.items() if m]
@@ -142,31 +151,35 @@ class PlantArrayRows(PlantRows):
         # the rows scaled at the end (a culled group scales its rows in range itself)
         culled = np.zeros(self._nb, dtype=bool)
         for g in self._groups:
-            if g.switch is not None:
+            if g.culled:
                 culled[g.rows] = True
         self._scaled_last = np.flatnonzero(~culled) if culled.any() else None
+        self._h0 = np.where(culled, -np.inf, 0.0)  # a culled group's rows: off until in range
 
     def __call__(self, x, t, theta, k, inputs=None):
         nb, q = self._nb, self._q
         a, c = np.zeros((nb, q)), np.zeros(nb)
-        G, h = np.zeros((nb, q)), np.zeros(nb)
+        G, h = np.zeros((nb, q)), self._h0.copy()
         psi = np.empty(self.psi_owner.size)
-        on = np.ones(self.switchable.size)
+        off = np.zeros(nb, dtype=bool) if self.switchable.size else None
+        psi_off = 0
         extra = []
         with np.errstate(all="ignore"):
             try:
                 state = self._state(x, t, theta, inputs)
                 k = np.asarray(k, dtype=float)
                 for g in self._groups:
-                    self._group_rows(g, state, k, a, c, psi, on, G, h)
+                    psi_off += self._group_rows(g, state, k, a, c, psi, off, G, h)
                 for rows in self._limits:
                     rows.write(state, k, a, c, psi)
-                for i, single, start, switch in self._singles:
+                for i, single, start in self._singles:
                     row = single.row_at(state, k[self._slices[i]])
                     m = single.relative_degree
-                    if row is None:  # a slot with nothing assigned
-                        on[switch] = 0.0
+                    if row is None:  # a slot with nothing assigned (switchable: off is kept)
+                        assert off is not None
+                        off[i] = True
                         psi[start:start + m] = np.nan
+                        psi_off += m
                         continue
                     psi_i, a[i], c[i], _ = row  # (w: no model error on array rows)
                     psi[start:start + m] = psi_i
@@ -180,33 +193,46 @@ class PlantArrayRows(PlantRows):
                 G, h = _unit_rows(a, c)
             elif rest.size:
                 G[rest], h[rest] = _unit_rows(a.take(rest, axis=0), c.take(rest))
-        return RowArrays(self.layout, G=G, h=h, psi=psi, enabled=on, barrier_a=a,
-                         barrier_c=c, extra=np.array(extra, dtype=float))
+            if off is not None and self._singles:  # the slots' rows off: bound -inf
+                h[off] = -np.inf
+        return RowArrays(self.layout, G=G, h=h, psi=psi, off=off if psi_off else None,
+                         psi_off=psi_off, switchable=self.switchable, barrier_a=a, barrier_c=c,
+                         extra=np.array(extra, dtype=float) if extra else _NO_EXTRA)
 
     @staticmethod
-    def _group_rows(g, state, k, a, c, psi, on, G, h):
-        """Writes one group's rows (and psi, enabled flags) into the arrays; a culled group
-        its unit rows G, h too (of its pairs in range: the others stay zero rows)."""
+    def _group_rows(g, state, k, a, c, psi, off, G, h):
+        """Writes one group's rows and psi into the arrays; a culled group its unit rows G,
+        h too (of its pairs in range: the others stay zero rows, bound -inf, and get psi
+        NaN and their `off` flag). Returns the number of psi entries switched off."""
         group = g.group
-        if g.switch is None:  # every pair in the QP
+        if not g.culled:  # every pair in the QP
             psi_g, a_g, c_g = group.rows_at(state, k[g.k], index=None if g.all else g.index)
             psi[g.psi] = psi_g.ravel()
             a[g.rows], c[g.rows] = a_g, c_g
-            return
+            return 0
         where = group.enabled_at(state)
         if not g.all:
             where = where.take(g.index)
-        on[g.switch] = where
-        local = where.nonzero()[0]  # the members in range; the rest stay zero rows
+        off[g.rows] = ~where
+        local = where.nonzero()[0]  # the members in range
         pairs = local if g.all else g.index.take(local)
-        psi_g, a_g, c_g = group.rows_of(state, pairs, k.take(g.k.take(local, axis=0)))
+        psi_g, a_g, c_g = g.rows_of(state, pairs, k.take(g.k.take(local, axis=0)))
         rows = g.rows.start + local if isinstance(g.rows, slice) else g.rows.take(local)
         a[rows], c[rows] = a_g, c_g
         G[rows], h[rows] = _unit_rows(a_g, c_g)
-        psi_all = np.empty((where.size, 2))
-        psi_all.fill(np.nan)
-        psi_all[local] = psi_g
-        psi[g.psi] = psi_all.reshape(-1)
+        if isinstance(g.psi, slice):  # the group's psi in place, NaN where off
+            psi_all = psi[g.psi].reshape(-1, 2)
+            psi_all.fill(np.nan)
+            psi_all[local] = psi_g
+        else:
+            psi_all = np.full((where.size, 2), np.nan)
+            psi_all[local] = psi_g
+            psi[g.psi] = psi_all.reshape(-1)
+        return 2 * (where.size - local.size)
+
+
+_NO_EXTRA = np.empty(0)  # a source without extra diagnostics values
+_NO_EXTRA.flags.writeable = False
 
 
 def _unit_rows(a, c):

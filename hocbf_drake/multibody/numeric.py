@@ -411,9 +411,12 @@ class PlantRows:
     def _state(self, x, t, theta, inputs):
         """The PlantState at x, with the abstract inputs (OverflowError if x or theta is not
         finite: the plant is not queried)."""
-        if not (np.isfinite(x).all() and np.isfinite(theta).all()):
-            raise OverflowError
-        state = self._model.state_at(x, t, theta)
+        try:  # state_at checks x and theta (one sum each)
+            state = self._model.state_at(x, t, theta)
+        except ValueError:
+            if np.isfinite(x).all() and np.isfinite(theta).all():
+                raise  # the wrong size
+            raise OverflowError from None
         state.inputs = inputs or {}
         return state
 

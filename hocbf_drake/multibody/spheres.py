@@ -134,8 +134,8 @@ class SphereCollision:
         # per link: its frame and the 3 x k centres, and where its spheres sit in the stack
         self._frames = [(plant.GetBodyByName(link, *mb._scope()).body_frame(),
                          np.array(centres[at]).T, at) for link, at in self._link_slices()]
-        columns = model._velocities  # the model's v in the plant's v (a slice when all)
-        self._columns = (slice(None) if np.array_equal(columns, np.arange(
+        columns = model._velocities  # the model's v in the plant's v (None: all of them)
+        self._columns = (None if np.array_equal(columns, np.arange(
             plant.num_velocities())) else columns)
         kinds = self._obstacles(obstacles)
         self_pairs = self._self_pairs(self_collision, exclude)
@@ -180,6 +180,7 @@ class SphereCollision:
         self._pair_links = (np.left_shift(1, link_index[self._ia])
                             | np.where(self._ib >= 0, np.left_shift(1, link_index[
                                 np.maximum(self._ib, 0)]), 0))
+        self._links_by_bits: dict[int, list[int]] = {}  # _links_of's answers
         self._name = name
         switchable = max_distance is not None
         self.hocbfs = [SpherePairHOCBF(self, i, class_k=class_k, name=f"{name}[{a}|{b}]",
@@ -368,15 +369,23 @@ class SphereCollision:
     # Arrays are laid out by coordinate (3 x S, 3 x O x S): numpy's cost here is per call,
     # and a sum over a trailing axis of 3 costs more than three products of long arrays.
     # Gathers are `take`: a fancy index beside a slice costs several times more.
-    def _spheres_at(self, state, links=None):
-        """(C, cdot, cddot_0, J, Jdot v, J M^-1 B, K) of the robot spheres, cached per state.
+    def _spheres_at(self, state):
+        """(C, cdot, cddot_0, J, Jdot v, J M^-1 B) of every robot sphere: views of `_products`.
 
         C, cdot, cddot_0 = J vdot_0 + Jdot v and Jdot v are 3 x S; J is 3 x S x nv;
         J M^-1 B is S x 3 x q (the layout of a batched product n^T J M^-1 B).
-        K (S x 3 x (2 + q)) holds per sphere and axis (cdot, cddot_0, J M^-1 B):
-        cdot, cddot_0 and J M^-1 B are views of it.
-        links: the links (indices) whose spheres are needed (default all): the
-        Jacobians of the others are not computed (zero here) until asked for.
+        """
+        K, J, Jdv = self._products(state)
+        return (self._centres(state), K[:, :, 0].T, K[:, :, 1].T, J.transpose(1, 0, 2), Jdv.T,
+                K[:, :, 2:])
+
+    def _products(self, state, links=None):
+        """(K, J, Jdot v) of the robot spheres, cached per state.
+
+        K (S x 3 x (2 + q)) holds per sphere and axis (cdot, cddot_0, J M^-1 B);
+        J is S x 3 x nv, Jdot v S x 3. links: the links (indices) whose spheres
+        are needed (default all): the Jacobians of the others are not computed
+        (zero here) until asked for.
         """
         key = ("spheres", id(self))
         entry = state.cache.get(key)
@@ -392,9 +401,9 @@ class SphereCollision:
             columns, nv = self._columns, J.shape[2]
             for i in todo:
                 frame, P, at = self._frames[i]
-                J[at] = plant.CalcJacobianTranslationalVelocity(
-                    context, JacobianWrtVariable.kV, frame, P, world, world)[:, columns].reshape(
-                    -1, 3, nv)
+                Jp = plant.CalcJacobianTranslationalVelocity(
+                    context, JacobianWrtVariable.kV, frame, P, world, world)
+                J[at] = (Jp if columns is None else Jp[:, columns]).reshape(-1, 3, nv)
                 Jdv[at] = plant.CalcBiasTranslationalAcceleration(
                     context, JacobianWrtVariable.kV, frame, P, world, world).T
                 done[i] = True
@@ -404,9 +413,7 @@ class SphereCollision:
             W[:, 0], W[:, 1], W[:, 2:] = state.v, state.vdot_drift, state.Minv_B
             K = J.reshape(3 * S, nv) @ W
             K[:, 1] += Jdv.reshape(-1)
-            K = K.reshape(S, 3, -1)
-            out = entry[3] = (self._centres(state), K[:, :, 0].T, K[:, :, 1].T,
-                              J.transpose(1, 0, 2), Jdv.T, K[:, :, 2:], K)
+            out = entry[3] = (K.reshape(S, 3, -1), J, Jdv)
         return out
 
     def _centres(self, state):
@@ -429,62 +436,43 @@ class SphereCollision:
         inside a box) and mask (3 x N) the axes of P in the obstacle's frame
         (`_pair_R`; None without boxes and capsules: all axes).
         """
-        key = ("sphere pairs", id(self))
-        if key in state.cache:
-            return state.cache[key]
-        phi = self._distances(state)
-        n, inv = self._fixed_normals.copy(), np.zeros(len(self.pairs))  # half-spaces' n, inv 0
-        mask = None  # all axes, but for the boxes and capsules (one block)
-        for kind, block, _ in self._blocks:
-            if kind in ("sphere", "self"):  # n = (c_a - c_b) / |c_a - c_b|, inv its inverse
-                d, dist = state.cache[("sphere offsets", kind, id(self))]
-                np.divide(d, dist, out=n[:, block].reshape(d.shape))
-                np.divide(1.0, dist, out=inv[block].reshape(dist.shape))
-            elif kind == "clamped":
-                _, n_b, inv_b, mask_b = self._clamped_at(state)
-                n[:, block] = n_b.reshape(3, -1)
-                inv[block] = inv_b.ravel()
-                mask = np.ones((3, len(self.pairs)), dtype=bool)
-                mask[:, block] = mask_b.reshape(3, -1)
-        state.cache[key] = (phi, n, inv, mask)
-        return state.cache[key]
-
-    def _distances(self, state):
-        """phi of every pair (N), cached per state, with the offsets c_a - c_b of the sphere
-        and self pairs (3 x O x S and 3 x M) and their lengths, which the normals reuse."""
         cache = state.cache
-        key = ("sphere distances", id(self))
-        phi = cache.get(key)
-        if phi is not None:
-            return phi
+        key = ("sphere geometry", id(self))
+        out = cache.get(key)
+        if out is not None:
+            return out
         C = self._centres(state)
-        phi = cache[key] = np.empty(len(self.pairs))
+        N = len(self.pairs)
+        phi = np.empty(N)
+        n, inv = self._fixed_normals.copy(), np.zeros(N)  # half-spaces' n, inv 0
+        mask = None  # all axes, but for the boxes and capsules (one block)
         for kind, block, data in self._blocks:
             r = self._r_pair[block]
-            if kind == "sphere":  # against obstacle spheres: |c - o| - r_o - r_s
-                d = C[:, None, :] - data[0]
-                dist = np.sqrt(np.einsum("ios,ios->os", d, d))
-            elif kind == "self":  # |c_a - c_b| - r_a - r_b
-                d = C.take(self._self_a, axis=1) - C.take(self._self_b, axis=1)
-                dist = np.sqrt(np.einsum("ip,ip->p", d, d))
-            elif kind == "half_space":  # n . c - n . p - r
+            if kind == "half_space":  # n . c - n . p - r
                 np.subtract(data[0] @ C - data[1], r.reshape(-1, C.shape[1]),
                             out=phi[block].reshape(-1, C.shape[1]))
-                continue
-            else:  # boxes and capsules
-                phi[block] = self._clamped_at(state)[0].ravel()
-                continue
-            cache[("sphere offsets", kind, id(self))] = (d, dist)
-            np.subtract(dist, r.reshape(dist.shape), out=phi[block].reshape(dist.shape))
-        return phi
+            elif kind == "clamped":  # boxes and capsules
+                phi_b, n_b, inv_b, mask_b = self._clamped(C, data)
+                phi[block], n[:, block], inv[block] = (phi_b.ravel(), n_b.reshape(3, -1),
+                                                       inv_b.ravel())
+                mask = np.ones((3, N), dtype=bool)
+                mask[:, block] = mask_b.reshape(3, -1)
+            else:  # two spheres: phi = |c_a - c_b| - r_a - r_b, n = (c_a - c_b) / |c_a - c_b|
+                if kind == "sphere":  # against obstacle spheres (3 x O x S)
+                    d = C[:, None, :] - data[0]
+                    dist = np.sqrt(np.einsum("ios,ios->os", d, d))
+                else:  # self pairs (3 x M)
+                    d = C.take(self._self_a, axis=1) - C.take(self._self_b, axis=1)
+                    dist = np.sqrt(np.einsum("ip,ip->p", d, d))
+                np.subtract(dist, r.reshape(dist.shape), out=phi[block].reshape(dist.shape))
+                np.divide(d, dist, out=n[:, block].reshape(d.shape))
+                np.divide(1.0, dist, out=inv[block].reshape(dist.shape))
+        out = cache[key] = (phi, n, inv, mask)
+        return out
 
-    def _clamped_at(self, state):
-        """`_clamped` of every box and capsule, cached per state."""
-        key = ("sphere clamped", id(self))
-        if key not in state.cache:
-            data = next(data for kind, _, data in self._kind_blocks if kind == "clamped")
-            state.cache[key] = self._clamped(self._centres(state), data)
-        return state.cache[key]
+    def _distances(self, state):
+        """phi of every pair (N), cached per state (`_geometry`)."""
+        return self._geometry(state)[0]
 
     def _clamped(self, C, data):
         """Against boxes and capsules, B x S: the distance to the clamped centre (module doc)."""
@@ -529,9 +517,13 @@ class SphereCollision:
         return state.cache[key]
 
     def _links_of(self, pick):
-        """The links (indices) of the spheres of the pairs `pick`."""
+        """The links (indices) of the spheres of the pairs `pick` (kept per set of links)."""
         bits = int(np.bitwise_or.reduce(self._pair_links.take(pick)))
-        return [i for i in range(len(self._frames)) if bits >> i & 1]
+        links = self._links_by_bits.get(bits)
+        if links is None:
+            links = self._links_by_bits[bits] = [i for i in range(len(self._frames))
+                                                 if bits >> i & 1]
+        return links
 
     def rows_at(self, state: PlantState, k: np.ndarray, where: np.ndarray | None = None,
                 index: Sequence[int] | np.ndarray | None = None,
@@ -559,7 +551,7 @@ class SphereCollision:
             at = slice(None) if where is None else where
             psi[at], a[at], c[at] = self.rows_of(state, pick, k[at])
             return psi, a, c
-        _, _, cddot0, _, _, JMB, _ = self._spheres_at(state)
+        _, _, cddot0, _, _, JMB = self._spheres_at(state)
         phi, n, _, _ = self._geometry(state)
         phidot, kappa = self._rates(state)
         S, q = cddot0.shape[1], JMB.shape[2]
@@ -586,17 +578,21 @@ class SphereCollision:
         row as `rows_at` gives it; only their links' Jacobians are computed.
 
         Per sphere and axis its cdot, cddot_0 and J M^-1 B are one row of K
-        (`_spheres_at`), so a pair takes one gather per side and one product
+        (`_products`), so a pair takes one gather per side and one product
         with its normal gives phidot, n . cddot_0 and the row's a together.
         """
         pick = np.asarray(pick, dtype=int)
         if pick.size > 1 and (pick[1:] < pick[:-1]).any():  # computed in ascending order
             order = np.argsort(pick)
-            psi, a, c = self.rows_of(state, pick[order], np.asarray(k)[order])
+            psi, a, c = self._rows_ascending(state, pick[order], np.asarray(k)[order])
             back = np.argsort(order)
             return psi[back], a[back], c[back]
+        return self._rows_ascending(state, pick, k)
+
+    def _rows_ascending(self, state, pick, k):
+        """`rows_of` of pairs `pick` in ascending order (an int array)."""
         links = self._links_of(pick) if pick.size else []
-        K = self._spheres_at(state, links)[6]
+        K = self._products(state, links)[0]
         phi, n, inv, mask = self._geometry(state)  # every pair's: fewer calls than a few pairs'
         n = n.take(pick, axis=1).T
         rel = K.take(self._ia.take(pick), axis=0)  # P x 3 x (2 + q): side a ...
@@ -643,7 +639,7 @@ class SphereCollision:
         """(b, J_b, Jdot_b v) of pair i (None when switched off): one pair's PlantHOCBF row."""
         if self._max_distance is not None and not self.enabled_at(state)[i]:
             return None
-        _, _, _, J, Jdv, _, _ = self._spheres_at(state)
+        _, _, _, J, Jdv, _ = self._spheres_at(state)
         phi, n, _, _ = self._geometry(state)
         kappa = self._rates(state)[1][i:i + 1]
         a, b = self._ia[i], self._ib[i]
@@ -660,10 +656,12 @@ class SphereCollision:
 
     def distances(self, state: PlantState) -> np.ndarray:
         """phi of every pair at a PlantState (m), in row order."""
-        return self._distances(state).copy()
+        with np.errstate(divide="ignore", invalid="ignore"):  # the normals of coincident centres
+            return self._distances(state).copy()
 
     def least_distances(self, states: Vectors) -> np.ndarray:
         """The least phi over every pair at each model state (m), in range or not."""
         model = self.model
-        return np.array([self._distances(model.state_at(x)).min(initial=np.inf)
-                         for x in np.asarray(states, dtype=float)])
+        with np.errstate(divide="ignore", invalid="ignore"):  # as `distances`
+            return np.array([self._distances(model.state_at(x)).min(initial=np.inf)
+                             for x in np.asarray(states, dtype=float)])

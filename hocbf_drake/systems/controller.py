@@ -579,22 +579,15 @@ class HocbfClfController(LeafSystem):
                             strict=strict)
 
     def _step_arrays(self, x, t, theta, rows, u_nom, strict):
-        """`_step` for a row source of arrays (hundreds of rows): the same steps in numpy."""
-        G, h, psi, flags = rows.G, rows.h, rows.psi, rows.enabled
-        on = flags > 0.5  # eq. 18 idle where not (NaN too)
-        off = None
-        used = psi
-        if not on.all():  # rows switched off (zero rows from the source): bound -inf, psi NaN
-            off = np.zeros(self._num_barriers, dtype=bool)
-            off[self._rows.switchable] = ~on
-            h[off] = -inf
-            psi_off = off.take(self._rows.psi_owner)
-            used = psi[~psi_off]
-            psi[psi_off] = nan
-        if not (np.isfinite(flags).all() and np.isfinite(used).all()):
-            h = np.full(h.shape, nan)  # a flag or a psi in use is not finite: no QP
-        result = self._qp.solve_arrays(G, h, u_nom)
-        return self._finish(t, x, theta, rows, psi, result, off=off, strict=strict)
+        """`_step` for a row source of arrays (hundreds of rows): the same steps in numpy.
+
+        The source has switched its rows off itself (bound -inf, psi NaN: `rows.off`).
+        """
+        h, psi = rows.h, rows.psi
+        if np.count_nonzero(np.isfinite(psi)) != psi.size - rows.psi_off:
+            h = np.full(h.shape, nan)  # a psi in use is not finite (those off are NaN): no QP
+        result = self._qp.solve_arrays(rows.G, h, u_nom)
+        return self._finish(t, x, theta, rows, psi, result, off=rows.off, strict=strict)
 
     def _predicted(self, x, t, theta, u):
         """x one period ahead under the held u (Heun's rule on the model); x if not finite."""
@@ -617,21 +610,20 @@ class HocbfClfController(LeafSystem):
         """
         status = result.status
         nb, q = self._num_barriers, self._num_controls
+        if status == QpStatus.SOLVED and self._arrays:  # no model error on array rows
+            z, tol = result.z, result.active_tolerance
+            margins: np.ndarray | list[float] = np.asarray(result.residual[:nb], dtype=float)
+            if off is not None:
+                margins = np.where(off, nan, margins)
+            diag: np.ndarray | list[float] = np.concatenate(
+                [[t, 0.0, 0.0], z[q:], psi, margins <= tol, margins,
+                 [self._solver_codes[result.solver]], rows.extra])
+            return np.array(z[:q]), diag, result
         extra = rows.extra if self._arrays else rows.values[rows.layout.extra]
         robust = [] if robust is None else np.asarray(robust, dtype=float).tolist()
         robust_rows = robust  # per QP row (the messages); below per HOCBF (the diagnostics)
         if self._row_owner is not None and robust:  # several rows for one HOCBF
             robust = [robust[r[0]] if len(r) == 1 else nan for r in self._rows_of]
-        if status == QpStatus.SOLVED and self._arrays:  # no model error on array rows
-            z, tol = result.z, result.active_tolerance
-            margins: np.ndarray | list[float] = np.asarray(result.residual[:nb], dtype=float)
-            if off is not None:
-                margins = margins.copy()
-                margins[off] = nan
-            diag: np.ndarray | list[float] = np.concatenate(
-                [[t, 0.0, 0.0], z[q:], psi, margins <= tol, margins,
-                 [self._solver_codes[result.solver]], extra])
-            return np.array(z[:q]), diag, result
         if self._arrays:
             off = [] if off is None else np.flatnonzero(off).tolist()
         if status == QpStatus.SOLVED:
