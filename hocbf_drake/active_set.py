@@ -491,34 +491,33 @@ class ManyRowsActiveSetQp(ActiveSetQp):
         self._bound_matrix = np.array(self._bound_rows, dtype=float).reshape(-1, n)
         self._bound_values = np.array(self._bound_h, dtype=float)
         self._box = self._bound_box(n) if self._diagonal else None
+        self._q_diagonal = np.diag(np.asarray(Q, dtype=float)).tolist()
 
     def _bound_box(self, n):
-        """(low, high, columns, weights) of the box the bound rows make, or None (empty):
-        weights `sign Q_cc` per bound row, columns its variable's."""
+        """(low, high) of the box the bound rows make, or None (empty)."""
         low, high = np.full(n, -np.inf), np.full(n, np.inf)
         for c, sign, value in self._bounds:  # sign z_c >= value
             if sign > 0:
                 low[c] = max(low[c], value)
             else:
                 high[c] = min(high[c], -value)
-        if not (low <= high).all():
-            return None
-        columns = np.array([c for c, _, _ in self._bounds], dtype=int)
-        weights = np.array([sign * self._Q[c][c] for c, sign, _ in self._bounds])
-        return low, high, columns, weights
+        return (low, high) if (low <= high).all() else None
 
     def _clipped(self, G, h, z0, box):
         """The Certificate of z0 clipped to the bound box, or None if it breaks a given row."""
-        low, high, columns, weights = box
-        z = np.minimum(np.maximum(z0, low), high)
+        z = np.minimum(np.maximum(z0, box[0]), box[1])
         r = G @ z - h
         if not r.min(initial=np.inf) >= 0.0:  # a given row the clip breaks (NaN too)
             return None
-        moved = (z - z0).take(columns)  # per bound row, its variable's move (0: not clipped)
-        rb = self._bound_matrix @ z - self._bound_values
-        held = (moved != 0.0) & (rb == 0.0)
-        return Certificate(z.tolist(), (np.flatnonzero(held) + self._nv).tolist(),
-                           (weights * moved)[held].tolist(), np.concatenate([r, rb]), 1)
+        z_list, z0_list, q_diag, nv = z.tolist(), z0.tolist(), self._q_diagonal, self._nv
+        bound_residuals, active, multipliers = [], [], []
+        for j, (c, sign, value) in enumerate(self._bounds):
+            residual = sign * z_list[c] - value
+            bound_residuals.append(residual)
+            if residual == 0.0 and z_list[c] != z0_list[c]:  # a bound the clip moved z_c to
+                active.append(nv + j)
+                multipliers.append(sign * q_diag[c] * (z_list[c] - z0_list[c]))
+        return Certificate(z_list, active, multipliers, np.concatenate([r, bound_residuals]), 1)
 
     def solve(self, G, h, z0, start=()):
         """As ActiveSetQp.solve, G a num_rows x n array, h and z0 arrays (see the class)."""
