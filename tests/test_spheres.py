@@ -505,6 +505,33 @@ def test_joint_limits_batched_with_the_spheres_equal_their_own_rows(max_distance
         assert rows.psi_off == 2 * (len(spheres.hocbfs) - rows.enabled.sum())
 
 
+def test_a_culled_group_in_any_order_gives_each_barrier_its_own_row():
+    # the group's pairs reversed among the controller's barriers: not a slice of rows or psi,
+    # the pairs in range sorted before their rows are computed, then put back
+    mb, _ = panda()
+    spheres = mb.sphere_collision_hocbfs(spheres=PANDA_LINK_SPHERES, obstacles=SPHERES,
+                                         d_safe=0.0, class_k=K, max_distance=0.3)
+    limits = mb.joint_limit_hocbfs("panda_joint4", class_k=K, margin=0.02)
+    ordered = mb.model.row_source(spheres.hocbfs + limits, [])
+    shuffled = mb.model.row_source(limits[:1] + spheres.hocbfs[::-1] + limits[1:], [])
+    where = {h.name: i for i, h in enumerate(limits[:1] + spheres.hocbfs[::-1] + limits[1:])}
+    k_of = {h.name: h.class_k_defaults for h in spheres.hocbfs + limits}
+    x = state_near_home(2)
+    rows = {}
+    for source, hocbfs in ((ordered, spheres.hocbfs + limits),
+                           (shuffled, limits[:1] + spheres.hocbfs[::-1] + limits[1:])):
+        k = np.concatenate([k_of[h.name] for h in hocbfs])
+        rows[id(source)] = source(x, 0.0, np.zeros(0), k)
+    a, b = rows[id(ordered)], rows[id(shuffled)]
+    assert 0 < a.enabled.sum() < len(spheres.hocbfs) and a.psi_off == b.psi_off
+    for i, h in enumerate(spheres.hocbfs + limits):
+        j = where[h.name]
+        np.testing.assert_array_equal(b.G[j], a.G[i])
+        np.testing.assert_array_equal(b.h[j], a.h[i])
+        np.testing.assert_array_equal(b.psi[2 * j:2 * j + 2], a.psi[2 * i:2 * i + 2])
+        assert (a.off is not None and a.off[i]) == (b.off is not None and b.off[j])
+
+
 def test_a_non_finite_state_is_reported_and_no_control_is_nan():
     mb, _ = panda()
     collision = mb.sphere_collision_hocbfs(spheres=PANDA_LINK_SPHERES, obstacles=SPHERES,
