@@ -475,9 +475,11 @@ class ManyRowsActiveSetQp(ActiveSetQp):
 
     With Q diagonal, the point the bound rows clip z0 to is the optimum
     wherever it keeps every given row (KKT: the clipped bounds' multipliers
-    are `sign Q_cc (z_c - z0_c) > 0`, the rest 0): where the start holds no
-    given row (the filter was idle, or only at a bound), that one product is
-    tried before any step.
+    are `sign Q_cc (z_c - z0_c) > 0`, the rest 0): that one product is tried
+    before any step (the answer wherever no given row binds: the filter
+    idle, or only at a bound). Where it breaks a row the steps start from the
+    start given if that holds a given row (the last answer's, in a control
+    loop), else from the clipped bounds and the row the clip breaks most.
     """
 
     compiles = False  # a set's step is a closure over arrays: made on first use, always
@@ -504,11 +506,12 @@ class ManyRowsActiveSetQp(ActiveSetQp):
         return (low, high) if (low <= high).all() else None
 
     def _clipped(self, G, h, z0, box):
-        """The Certificate of z0 clipped to the bound box, or None if it breaks a given row."""
+        """(the Certificate of z0 clipped to the bound box, None), or where it breaks a given
+        row (None, the start that continues from it: the bounds it holds and the row the
+        clip breaks most)."""
         z = np.minimum(np.maximum(z0, box[0]), box[1])
         r = G @ z - h
-        if not r.min(initial=np.inf) >= 0.0:  # a given row the clip breaks (NaN too)
-            return None
+        worst = int(r.argmin()) if r.size else 0
         z_list, z0_list, q_diag, nv = z.tolist(), z0.tolist(), self._q_diagonal, self._nv
         bound_residuals, active, multipliers = [], [], []
         for j, (c, sign, value) in enumerate(self._bounds):
@@ -517,16 +520,21 @@ class ManyRowsActiveSetQp(ActiveSetQp):
             if residual == 0.0 and z_list[c] != z0_list[c]:  # a bound the clip moved z_c to
                 active.append(nv + j)
                 multipliers.append(sign * q_diag[c] * (z_list[c] - z0_list[c]))
-        return Certificate(z_list, active, multipliers, np.concatenate([r, bound_residuals]), 1)
+        if not r.size or r[worst] >= 0.0:  # every given row kept (a NaN row is not)
+            return Certificate(z_list, active, multipliers,
+                               np.concatenate([r, bound_residuals]), 1), None
+        return None, [worst, *active]
 
     def solve(self, G, h, z0, start=()):
         """As ActiveSetQp.solve, G a num_rows x n array, h and z0 arrays (see the class)."""
         z0 = np.asarray(z0, dtype=float)
         box = self._box
-        if box is not None and not any(i < self._nv for i in start):
-            clipped = self._clipped(G, h, z0, box)
+        if box is not None:
+            clipped, onward = self._clipped(G, h, z0, box)
             if clipped is not None:
                 return clipped
+            if not any(i < self._nv for i in start):  # the start held no given row: go on
+                start = onward
         rows = np.concatenate([G, self._bound_matrix])
         bounds = np.concatenate([h, self._bound_values])
         out = super().solve(rows, bounds, z0, start)

@@ -156,10 +156,10 @@ def test_many_rows_the_clipped_nominal_is_certified_in_one_step_where_it_keeps_e
     h_all = np.concatenate([h, low, -high])
     primal, stationarity = kkt_certificate(Q, b, G_all, h_all, np.array(certificate.z))
     assert primal == 0.0 and stationarity <= 1e-12
-    # the rows of a warm start that holds a given row are stepped from as before: the same z
+    # whatever the warm start (here a given row and a bound that do not bind): the same one step
     again = step.solve(G, h, z0, [5, rows + 1])
-    assert again.steps >= 2
-    np.testing.assert_allclose(again.z, clipped, rtol=0.0, atol=1e-12)
+    assert again.steps == 1 and again.active == certificate.active
+    np.testing.assert_array_equal(again.z, clipped)
 
 
 def test_many_rows_a_row_the_clip_breaks_and_a_coupled_cost_are_stepped_to_the_exact_optimum():
@@ -186,6 +186,23 @@ def test_many_rows_a_row_the_clip_breaks_and_a_coupled_cost_are_stepped_to_the_e
                               np.concatenate([h_far, low, -high]))
     np.testing.assert_allclose(certificate.z, reference, rtol=0.0, atol=1e-12)
     assert np.abs(reference - np.clip(z0, low, high)).max() > 0.05
+
+
+def test_many_rows_that_contradict_are_never_certified_and_the_qp_says_infeasible():
+    # 58 rows the clipped nominal keeps, and z_0 >= 0.5 beside -z_0 >= 0.5
+    rng = np.random.default_rng(5)
+    n, low, high = 3, -np.ones(3), np.ones(3)
+    G, h = box_rows(rng, 58, n, low, high, margin=3.0)
+    G = np.vstack([G, [[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]])
+    h = np.concatenate([h, [0.5, 0.5]])
+    step = ManyRowsActiveSetQp(np.diag([2.0, 2.0, 2.0]), len(h), bound_rows(low, high))
+    for start in ([], [58], [59, 60 + 1]):
+        assert step.solve(G, h, np.array([0.2, 0.1, -0.3]), start) is None
+    qp = HocbfClfQp(num_controls=n, num_barriers=len(h), slack_weights=[], u_min=low,
+                    u_max=high)
+    assert qp._many
+    result = qp.solve_arrays(G, h, [0.2, 0.1, -0.3])
+    assert result.status == QpStatus.INFEASIBLE and not np.isfinite(result.residual).any()
 
 
 @pytest.mark.parametrize("generated", [True, False])
