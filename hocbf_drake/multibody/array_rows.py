@@ -154,12 +154,11 @@ class PlantArrayRows(PlantRows):
             if g.culled:
                 culled[g.rows] = True
         self._scaled_last = np.flatnonzero(~culled) if culled.any() else None
-        self._h0 = np.where(culled, -np.inf, 0.0)  # a culled group's rows: off until in range
 
     def __call__(self, x, t, theta, k, inputs=None):
         nb, q = self._nb, self._q
         a, c = np.zeros((nb, q)), np.zeros(nb)
-        G, h = np.zeros((nb, q)), self._h0.copy()
+        G, h = np.zeros((nb, q)), np.zeros(nb)
         psi = np.empty(self.psi_owner.size)
         off = np.zeros(nb, dtype=bool) if self.switchable.size else None
         psi_off = 0
@@ -193,7 +192,7 @@ class PlantArrayRows(PlantRows):
                 G, h = _unit_rows(a, c)
             elif rest.size:
                 G[rest], h[rest] = _unit_rows(a.take(rest, axis=0), c.take(rest))
-            if off is not None and self._singles:  # the slots' rows off: bound -inf
+            if psi_off:  # the rows switched off (out of range, an empty slot): bound -inf
                 h[off] = -np.inf
         return RowArrays(self.layout, G=G, h=h, psi=psi, off=off if psi_off else None,
                          psi_off=psi_off, switchable=self.switchable, barrier_a=a, barrier_c=c,
@@ -202,8 +201,8 @@ class PlantArrayRows(PlantRows):
     @staticmethod
     def _group_rows(g, state, k, a, c, psi, off, G, h):
         """Writes one group's rows and psi into the arrays; a culled group its unit rows G,
-        h too (of its pairs in range: the others stay zero rows, bound -inf, and get psi
-        NaN and their `off` flag). Returns the number of psi entries switched off."""
+        h too (of its pairs in range: the others stay zero rows and get psi NaN and their
+        `off` flag). Returns the number of psi entries switched off."""
         group = g.group
         if not g.culled:  # every pair in the QP
             psi_g, a_g, c_g = group.rows_at(state, k[g.k], index=None if g.all else g.index)
