@@ -493,7 +493,6 @@ class ManyRowsActiveSetQp(ActiveSetQp):
         self._bound_matrix = np.array(self._bound_rows, dtype=float).reshape(-1, n)
         self._bound_values = np.array(self._bound_h, dtype=float)
         self._box = self._bound_box(n) if self._diagonal else None
-        self._q_diagonal = np.diag(np.asarray(Q, dtype=float)).tolist()
 
     def _bound_box(self, n):
         """(low, high) of the box the bound rows make, or None (empty)."""
@@ -512,14 +511,14 @@ class ManyRowsActiveSetQp(ActiveSetQp):
         z = np.minimum(np.maximum(z0, box[0]), box[1])
         r = G @ z - h
         worst = int(r.argmin()) if r.size else 0
-        z_list, z0_list, q_diag, nv = z.tolist(), z0.tolist(), self._q_diagonal, self._nv
+        z_list, z0_list, Q, nv = z.tolist(), z0.tolist(), self._Q, self._nv
         bound_residuals, active, multipliers = [], [], []
         for j, (c, sign, value) in enumerate(self._bounds):
             residual = sign * z_list[c] - value
             bound_residuals.append(residual)
             if residual == 0.0 and z_list[c] != z0_list[c]:  # a bound the clip moved z_c to
                 active.append(nv + j)
-                multipliers.append(sign * q_diag[c] * (z_list[c] - z0_list[c]))
+                multipliers.append(sign * Q[c][c] * (z_list[c] - z0_list[c]))
         if not r.size or r[worst] >= 0.0:  # every given row kept (a NaN row is not)
             return Certificate(z_list, active, multipliers,
                                np.concatenate([r, bound_residuals]), 1), None
