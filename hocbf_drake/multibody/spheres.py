@@ -181,6 +181,8 @@ class SphereCollision:
                             | np.where(self._ib >= 0, np.left_shift(1, link_index[
                                 np.maximum(self._ib, 0)]), 0))
         self._links_by_bits: dict[int, list[int]] = {}  # _links_of's answers
+        # the row of `_products`' W that adds Jdot v to cddot_0 alone
+        self._bias_row = np.eye(1, 2 + model.num_controls, 1)[0]
         self._name = name
         switchable = max_distance is not None
         self.hocbfs = [SpherePairHOCBF(self, i, class_k=class_k, name=f"{name}[{a}|{b}]",
@@ -260,11 +262,11 @@ class SphereCollision:
             kinds.append(("sphere", [e[0] for e in spheres], (
                 np.array([e[1] for e in spheres]).T[:, :, None].copy(),
                 np.array([e[2] for e in spheres])[:, None])))
-        if half_spaces:  # normals H x 3, offsets n . p (H x 1), normals 3 x H x S
+        if half_spaces:  # normals H x 3, offsets n . p + r (H x S), normals 3 x H x S
             normal = np.array([e[2] for e in half_spaces])
+            offset = (normal * np.array([e[1] for e in half_spaces])).sum(axis=1)[:, None]
             kinds.append(("half_space", [e[0] for e in half_spaces], (
-                normal, (normal * np.array([e[1] for e in half_spaces])).sum(axis=1)[:, None],
-                np.repeat(normal.T[:, :, None], S, axis=2))))
+                normal, offset + self._radii, np.repeat(normal.T[:, :, None], S, axis=2))))
         if clamped:  # per obstacle: p (3 x 1), R, low, high, always (3 x 1), radius
             kinds.append(("clamped", [e[0] for e in clamped], [
                 (p[:, None], R, low[:, None], high[:, None], always[:, None], radius)
@@ -389,43 +391,43 @@ class SphereCollision:
         """
         key = ("spheres", id(self))
         entry = state.cache.get(key)
-        if entry is None:
+        if entry is None:  # per sphere and axis its row of J beside its Jdot v
             S, nv = len(self._links), self.model.num_velocities
-            entry = state.cache[key] = [np.zeros((S, 3, nv)), np.zeros((S, 3)),
-                                        np.zeros(len(self._frames), dtype=bool), None]
-        J, Jdv, done, out = entry
+            entry = state.cache[key] = [np.zeros((S, 3, nv + 1)), [False] * len(self._frames),
+                                        None]
+        JJ, done, out = entry
         todo = [i for i in (range(len(self._frames)) if links is None else links)
                 if not done[i]]
         if todo or out is None:
             plant, world, context = self._plant, self._world, state.context()
-            columns, nv = self._columns, J.shape[2]
+            columns, nv = self._columns, JJ.shape[2] - 1
             for i in todo:
                 frame, P, at = self._frames[i]
                 Jp = plant.CalcJacobianTranslationalVelocity(
                     context, JacobianWrtVariable.kV, frame, P, world, world)
-                J[at] = (Jp if columns is None else Jp[:, columns]).reshape(-1, 3, nv)
-                Jdv[at] = plant.CalcBiasTranslationalAcceleration(
+                JJ[at, :, :nv] = (Jp if columns is None else Jp[:, columns]).reshape(-1, 3, nv)
+                JJ[at, :, nv] = plant.CalcBiasTranslationalAcceleration(
                     context, JacobianWrtVariable.kV, frame, P, world, world).T
                 done[i] = True
-            S = J.shape[0]
-            # one product: every sphere's (J v, J vdot_0, J M^-1 B); cddot_0 adds Jdot v
-            W = np.empty((nv, 2 + self.model.num_controls))
-            W[:, 0], W[:, 1], W[:, 2:] = state.v, state.vdot_drift, state.Minv_B
-            K = J.reshape(3 * S, nv) @ W
-            K[:, 1] += Jdv.reshape(-1)
-            out = entry[3] = (K.reshape(S, 3, -1), J, Jdv)
+            S = JJ.shape[0]
+            # one product: every sphere's (J v, J vdot_0 + Jdot v, J M^-1 B)
+            W = np.empty((nv + 1, 2 + self.model.num_controls))
+            W[:nv, 0], W[:nv, 1], W[:nv, 2:], W[nv] = (state.v, state.vdot_drift, state.Minv_B,
+                                                       self._bias_row)
+            K = JJ.reshape(3 * S, nv + 1) @ W
+            out = entry[2] = (K.reshape(S, 3, -1), JJ[:, :, :nv], JJ[:, :, nv])
         return out
 
     def _centres(self, state):
         """The 3 x S world centres of the robot spheres, cached per state."""
         key = ("sphere centres", id(self))
-        if key not in state.cache:
-            context = state.context()
-            C = np.empty((3, len(self._links)))
-            for frame, P, at in self._frames:
-                C[:, at] = self._plant.CalcPointsPositions(context, frame, P, self._world)
-            state.cache[key] = C
-        return state.cache[key]
+        C = state.cache.get(key)
+        if C is None:  # the links' spheres are consecutive, in link order: one concatenation
+            plant, context, world = self._plant, state.context(), self._world
+            C = state.cache[key] = np.concatenate(
+                [plant.CalcPointsPositions(context, frame, P, world) for frame, P, _ in
+                 self._frames], axis=1)
+        return C
 
     def _geometry(self, state):
         """(phi, n, inv, mask) of every pair, cached per state (positions only).
@@ -447,10 +449,8 @@ class SphereCollision:
         n, inv = self._fixed_normals.copy(), np.zeros(N)  # half-spaces' n, inv 0
         mask = None  # all axes, but for the boxes and capsules (one block)
         for kind, block, data in self._blocks:
-            r = self._r_pair[block]
-            if kind == "half_space":  # n . c - n . p - r
-                np.subtract(data[0] @ C - data[1], r.reshape(-1, C.shape[1]),
-                            out=phi[block].reshape(-1, C.shape[1]))
+            if kind == "half_space":  # n . c - (n . p + r)
+                np.subtract(data[0] @ C, data[1], out=phi[block].reshape(data[1].shape))
             elif kind == "clamped":  # boxes and capsules
                 phi_b, n_b, inv_b, mask_b = self._clamped(C, data)
                 phi[block], n[:, block], inv[block] = (phi_b.ravel(), n_b.reshape(3, -1),
@@ -464,7 +464,8 @@ class SphereCollision:
                 else:  # self pairs (3 x M)
                     d = C.take(self._self_a, axis=1) - C.take(self._self_b, axis=1)
                     dist = np.sqrt(np.einsum("ip,ip->p", d, d))
-                np.subtract(dist, r.reshape(dist.shape), out=phi[block].reshape(dist.shape))
+                np.subtract(dist, self._r_pair[block].reshape(dist.shape),
+                            out=phi[block].reshape(dist.shape))
                 np.divide(d, dist, out=n[:, block].reshape(d.shape))
                 np.divide(1.0, dist, out=inv[block].reshape(dist.shape))
         out = cache[key] = (phi, n, inv, mask)
