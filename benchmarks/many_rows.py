@@ -21,9 +21,13 @@ Measured in one run (the machine is shared: the load is printed):
    own jitted safety filter on the same states and nominal torques in its
    own interpreter (benchmarks/oscbf_baseline.py, served: skipped with a
    message when absent), in blocks of 100 states interleaved, the order
-   rotated from block to block, so that the three see the same load;
-   OSCBF's whole example controller (OSC + filter) alone after;
-2. every timed update checked: solved by the exact step, KKT-certified here
+   rotated from block to block, so that the three see the same load, the
+   whole interleaving repeated `--passes` times and the times pooled (one
+   pass takes a few seconds, and the machine's speed swings from minute to
+   minute; each pass's ratios are printed); OSCBF's whole example controller
+   (OSC + filter) alone after;
+2. every timed update checked: solved by the exact step (every pass, each
+   equal to the first pass's answer), the first pass's KKT-certified here
    again independently (every row within 1e-9, multipliers of the active rows
    from a least-squares fit of the stationarity condition, >= 0, residual
    <= 1e-8), and equal (to 1e-7) to the answer of the solver path (a twin with
@@ -35,7 +39,7 @@ Measured in one run (the machine is shared: the load is printed):
 4. the curve: N = 2 .. 50 obstacles (63 .. 1071 rows), ours and OSCBF's,
    interleaved the same way.
 
-    python benchmarks/many_rows.py [--states 2000] [--curve-states 500] [--quick]
+    python benchmarks/many_rows.py [--states 2000] [--curve-states 500] [--passes 5] [--quick]
         [--oscbf-python /tmp/oscbf-venv/bin/python] [--oscbf-checkout /tmp/oscbf]
 """
 
@@ -293,10 +297,12 @@ def main(argv=None):
     parser.add_argument("--oscbf-python", default=None)
     parser.add_argument("--oscbf-checkout", default=os.environ.get("OSCBF_CHECKOUT",
                                                                     "/tmp/oscbf"))
+    parser.add_argument("--passes", type=int, default=5,
+                        help="passes of the interleaved blocks over the states (pooled)")
     parser.add_argument("--quick", action="store_true", help="a small run that checks it runs")
     args = parser.parse_args(argv)
     if args.quick:
-        args.states, args.curve_states = 60, 30
+        args.states, args.curve_states, args.passes = 60, 30, 1
     curve = (2, 25) if args.quick else CURVE
     print(f"{platform.platform()}, Python {platform.python_version()}, load average "
           f"{os.getloadavg()[0]:.2f} (2 cores, shared)")
@@ -313,7 +319,7 @@ def main(argv=None):
     def ours(c, name):
         def run(start, stop):
             t, u, d = run_updates(c, states[start:stop], nominals[start:stop])
-            answers.setdefault(name, []).append((u, d))
+            answers.setdefault((name, len(passes)), []).append((u, d))
             return t
         return run
 
@@ -323,13 +329,36 @@ def main(argv=None):
     if peer is not None:
         runs["OSCBF filter"] = lambda start, stop: peer.block("filter", 25, start, stop)[0]
     print(f"\n== one update per state, {args.states} states, blocks of 100 interleaved (the "
-          "order rotated), the load printed before and after")
+          f"order rotated), {args.passes} passes pooled, the load printed before and after")
     print(f"   load average {os.getloadavg()[0]:.2f}")
-    timed = interleaved(runs, args.states)
+    passes: list[dict] = []
+    for _ in range(args.passes):
+        passes.append(interleaved(runs, args.states))
+    timed = {name: np.concatenate([p[name] for p in passes]) for name in runs}
     print(f"   load average {os.getloadavg()[0]:.2f}")
     for name, t in timed.items():
         print("   " + _line(name, t))
-    us, diags = (np.concatenate([a[i] for a in answers["full"]]) for i in range(2))
+    if peer is not None and args.passes > 1:
+        for name in list(runs)[:2]:
+            ratios = [np.median(p[name]) / np.median(p["OSCBF filter"]) for p in passes]
+            print(f"   {name} / OSCBF, median of each pass: "
+                  + " ".join(f"{r:.3f}" for r in ratios))
+    # the first pass's answers are checked below; every later one must equal them (the QP is
+    # strictly convex: one optimum, whatever the warm start)
+    first = {name: [np.concatenate([a[i] for a in answers[(name, 0)]]) for i in range(2)]
+             for name in ("full", "culled")}
+    later = [(np.concatenate([a[0] for a in answers[(name, p)]]),
+              np.concatenate([a[1] for a in answers[(name, p)]]), name)
+             for name in ("full", "culled") for p in range(1, args.passes)]
+    if later:
+        codes = [c.layout for c in (controller, culled)]
+        exact_later = all(
+            (d[:, lay.solver] == 1.0).all() and (d[:, lay.status] == QpStatus.SOLVED).all()
+            for (_, d, name), lay in ((e, codes[e[2] == "culled"]) for e in later))
+        print(f"   passes 2 to {args.passes}: every update solved by the exact step: "
+              f"{exact_later}; u equal to the first pass's to "
+              f"{max(np.abs(u - first[name][0]).max() for u, _, name in later):.1e}")
+    us, diags = first["full"]
     layout = controller.layout
     solved = diags[:, layout.status] == QpStatus.SOLVED
     exact = diags[:, layout.solver] == 1.0
@@ -343,7 +372,7 @@ def main(argv=None):
           f" stationarity residual {stationarity:.1e}, most negative multiplier "
           f"{negative:.1e}; the solver path (Clarabel, sparse rows, polished) agrees to "
           f"{np.abs(us - twin_u).max():.1e}")
-    culled_u, culled_d = (np.concatenate([a[i] for a in answers["culled"]]) for i in range(2))
+    culled_u, culled_d = first["culled"]
     in_range = np.isfinite(culled_d[:, culled.layout.margin_block]).sum(axis=1)
     culled_twin, _ = solver_path(25, states, nominals, max_distance=CULL)
     print(f"   culled: rows in the QP per state median {np.median(in_range):.0f}, max "

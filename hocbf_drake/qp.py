@@ -52,7 +52,7 @@ from pydrake.solvers import (
 from hocbf_drake.active_set import ActiveSetQp, ManyRowsActiveSetQp
 from hocbf_drake.aliases import Matrix, Vector
 
-__all__ = ["MANY_ROWS", "HocbfClfQp", "QpResult", "QpSolver", "QpStatus", "unit_rows"]
+__all__ = ["MANY_ROWS", "HocbfClfQp", "QpResult", "QpSolver", "QpStatus", "all_finite", "unit_rows"]
 
 #: Past this many HOCBF and CLF rows the exact step runs on arrays (ManyRowsActiveSetQp),
 #: not in code generated per active set over every row.
@@ -411,11 +411,9 @@ class HocbfClfQp:
                                      np.asarray(bounds, dtype=float), u_nominal)
         self._given = (rows, bounds)
         self._arrays_stale = self._stale = True
-        # A finite sum has finite terms; a sum of h below +inf has no +inf or NaN term
-        # (-inf switches a row off). Otherwise the exact check decides (an overflow).
-        total = sum(rows)
-        if not (total - total == 0.0 and sum(bounds) < inf) and not (
-                all(map(isfinite, rows)) and all(b < inf for b in bounds)):  # NaN fails too
+        # a sum of h below +inf has no +inf or NaN term (-inf switches a row off); otherwise
+        # each bound decides (an overflow)
+        if not (all_finite(rows) and (sum(bounds) < inf or all(b < inf for b in bounds))):
             return self._failed(QpStatus.NON_FINITE, "a row is not finite")
         failed = self._set_nominal(u_nominal)
         if failed is not None:
@@ -442,7 +440,9 @@ class HocbfClfQp:
         rows, bounds = np.asarray(rows, dtype=float), np.asarray(bounds, dtype=float)
         self._given = (rows, bounds)
         self._arrays_stale = self._stale = True
-        total = rows.sum()  # as solve_flat: one reduction each, the exact check on overflow
+        # as solve_flat: one reduction each, the exact check on overflow (a float: no
+        # warning from inf - inf)
+        total = float(rows.sum())
         if not (total - total == 0.0 and bounds.max(initial=-inf) < inf) and not (
                 np.isfinite(rows).all() and (bounds < inf).all()):  # NaN fails too
             return self._failed(QpStatus.NON_FINITE, "a row is not finite")
@@ -461,8 +461,7 @@ class HocbfClfQp:
         q = self._q
         if u_nominal is not None:
             u = np.asarray(u_nominal, dtype=float).reshape(q).tolist()
-            total = sum(u)
-            if total - total != 0.0 and not all(map(isfinite, u)):  # NaN, inf
+            if not all_finite(u):  # NaN, inf
                 return self._failed(QpStatus.NON_FINITE, "the nominal control is not finite")
             # the cost's unconstrained optimum z0 = (u_nom, 0) (b = -Q z0: `_linear_cost`)
             self._z0 = u + [0.0] * self._nc
@@ -660,6 +659,13 @@ class HocbfClfQp:
             best = np.where(a > 0, a * self._u_max, a * self._u_min)
         best[a == 0] = 0.0
         return np.asarray(barrier_c, dtype=float) + best.sum(axis=1)
+
+
+def all_finite(values: Sequence[float]) -> bool:
+    """Whether every float of a list is finite: one sum where it is (a finite sum has finite
+    terms), each term checked only where the sum is not (an overflow, a NaN, an inf)."""
+    total = sum(values)
+    return total - total == 0.0 or all(map(isfinite, values))
 
 
 def unit_rows(barrier_a, barrier_c, clf_a, clf_c):

@@ -18,7 +18,7 @@ from pydrake.symbolic import Variable
 from hocbf_drake import CLF, HOCBF, ClassK, ControlAffineModel, InfeasibleQpError, QpStatus
 from hocbf_drake.active_set import ActiveSetQp, ManyRowsActiveSetQp
 from hocbf_drake.diagrams.acc import acc_clf, acc_hocbf, acc_model
-from hocbf_drake.qp import HocbfClfQp, QpSolver, unit_rows
+from hocbf_drake.qp import HocbfClfQp, QpSolver, all_finite, unit_rows
 from hocbf_drake.scenarios.acc import AccConfig
 from hocbf_drake.systems.controller import HocbfClfController
 from tests.exact_qp import kkt_certificate, solve_exactly
@@ -376,6 +376,19 @@ def test_a_bound_out_of_range_is_non_finite_before_a_solver(capfd):
     assert exact.status == QpStatus.SOLVED and exact.u.tolist() == [1e25]
     out, err = capfd.readouterr()
     assert out == "" and err == ""
+
+
+@pytest.mark.parametrize("values, finite", [
+    ([], True), ([0.0, -2.5, 1e300], True),
+    ([1e308, 1e308], True),  # finite terms whose sum overflows: each term decides
+    ([-1e308, -1e308, 1.0], True),
+    ([1.0, np.nan], False), ([np.inf, 1.0], False), ([-np.inf], False),
+    ([np.inf, -np.inf], False),  # a NaN sum
+    ([1e308, 1e308, np.nan], False),
+])
+def test_all_finite_is_every_term_finite_whatever_the_sum(values, finite):
+    assert all_finite(values) is finite
+    assert finite == bool(np.isfinite(values).all())
 
 
 @pytest.mark.parametrize("entry, nominal, status", [

@@ -50,7 +50,7 @@ from scipy.linalg.lapack import dposv
 
 from hocbf_drake.aliases import ParameterValues, VariableArray, Vector, Vectors
 from hocbf_drake.model import ModelBase
-from hocbf_drake.qp import unit_rows
+from hocbf_drake.qp import all_finite, unit_rows
 from hocbf_drake.robust import (
     AdditiveError,
     EstimatedTorqueError,
@@ -152,8 +152,7 @@ class PlantModel(ModelBase):
         if x.size != self.num_states:
             raise ValueError(f"the state has {self.num_states} entries, got {x.size}: "
                              f"{x.tolist()}")
-        total = sum(x.tolist()) + sum(theta.tolist())  # finite where every entry is, or inf
-        if not total - total == 0.0 and not (np.isfinite(x).all() and np.isfinite(theta).all()):
+        if not (all_finite(x.tolist()) and all_finite(theta.tolist())):
             raise ValueError(f"the state x={x.tolist()} or the parameters {theta.tolist()} "
                              "are not finite")
         return self._state_type(self, x, float(t), theta)

@@ -2,7 +2,7 @@
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from math import inf, isfinite, isnan, nan, sqrt
+from math import inf, isnan, nan, sqrt
 from operator import mul
 from typing import Any
 
@@ -14,7 +14,7 @@ from hocbf_drake.barrier import Barrier
 from hocbf_drake.clf import CLF
 from hocbf_drake.intersample import IntersampleMargin
 from hocbf_drake.model import ControlAffineModel, ModelBase
-from hocbf_drake.qp import HocbfClfQp, QpResult, QpSolver, QpStatus
+from hocbf_drake.qp import HocbfClfQp, QpResult, QpSolver, QpStatus, all_finite
 from hocbf_drake.robust import as_model_errors, effort_factor
 from hocbf_drake.rows import RowSource
 from hocbf_drake.socp import RobustSocp
@@ -538,8 +538,7 @@ class HocbfClfController(LeafSystem):
         values, blocks = rows.values, rows.layout
         G, h, psi = values[blocks.rows], values[blocks.bounds], values[blocks.psi]
         flags = values[blocks.enabled]
-        flag_sum = sum(flags)  # finite: every flag is (on an overflow, each is checked)
-        known = flag_sum - flag_sum == 0.0 or all(map(isfinite, flags))
+        known = all_finite(flags)
         off = [] if not flags or (known and min(flags) > 0.5) else [  # eq. 18 idle; NaN too
             i for i, f in zip(self._switchable, flags, strict=True) if not f > 0.5]
         mu = None
@@ -560,8 +559,7 @@ class HocbfClfController(LeafSystem):
                 psi[self._psi_of[i]] = [nan] * self._hocbfs[i].relative_degree
             used = [p for p, i in zip(values[blocks.psi], self._psi_owner, strict=True)
                     if i not in off]
-        total = sum(used)  # finite: every psi in use is (else the exact check)
-        if not known or (total - total != 0.0 and not all(map(isfinite, used))):
+        if not known or not all_finite(used):
             h = [nan] * len(h)  # a flag or a psi in use is not finite: no QP (NON_FINITE)
         if self._socp is not None:  # a payload: the cone program
             coef, cones = rows.cones()
