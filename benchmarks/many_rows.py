@@ -351,10 +351,10 @@ def main(argv=None):
               np.concatenate([a[1] for a in answers[(name, p)]]), name)
              for name in ("full", "culled") for p in range(1, args.passes)]
     if later:
-        codes = [c.layout for c in (controller, culled)]
-        exact_later = all(
-            (d[:, lay.solver] == 1.0).all() and (d[:, lay.status] == QpStatus.SOLVED).all()
-            for (_, d, name), lay in ((e, codes[e[2] == "culled"]) for e in later))
+        layouts = {"full": controller.layout, "culled": culled.layout}
+        exact_later = all((d[:, layouts[name].solver] == 1.0).all()
+                          and (d[:, layouts[name].status] == QpStatus.SOLVED).all()
+                          for _, d, name in later)
         print(f"   passes 2 to {args.passes}: every update solved by the exact step: "
               f"{exact_later}; u equal to the first pass's to "
               f"{max(np.abs(u - first[name][0]).max() for u, _, name in later):.1e}")

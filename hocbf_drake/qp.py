@@ -443,7 +443,7 @@ class HocbfClfQp:
         # as solve_flat: one reduction each, the exact check on overflow (a float: no
         # warning from inf - inf)
         total = float(rows.sum())
-        if not (total - total == 0.0 and bounds.max(initial=-inf) < inf) and not (
+        if not (total - total == 0.0 and np.maximum.reduce(bounds, initial=-inf) < inf) and not (
                 np.isfinite(rows).all() and (bounds < inf).all()):  # NaN fails too
             return self._failed(QpStatus.NON_FINITE, "a row is not finite")
         failed = self._set_nominal(u_nominal)

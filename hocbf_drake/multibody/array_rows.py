@@ -237,6 +237,6 @@ _NO_EXTRA.flags.writeable = False
 def _unit_rows(a, c):
     """hocbf_drake.qp.unit_rows of HOCBF rows alone, in fewer array passes: `a u / |a| >=
     -c / |a|`, |a| = 1 where a = 0."""
-    norm = np.sqrt(np.einsum("ij,ij->i", a, a))
+    norm = np.sqrt(np.vecdot(a, a))
     norm[norm == 0.0] = 1.0
     return a / norm[:, None], -c / norm

@@ -370,6 +370,8 @@ class SphereCollision:
     # -- per state ----------------------------------------------------------------------
     # Arrays are laid out by coordinate (3 x S, 3 x O x S): numpy's cost here is per call,
     # and a sum over a trailing axis of 3 costs more than three products of long arrays.
+    # The distances' and the culled rows' sums are `ufunc.reduce` and `np.vecdot`, which have
+    # no Python wrapper: np.einsum's costs more than the arithmetic on short arrays.
     # Gathers are `take`: a fancy index beside a slice costs several times more.
     def _spheres_at(self, state):
         """(C, cdot, cddot_0, J, Jdot v, J M^-1 B) of every robot sphere: views of `_products`.
@@ -460,10 +462,9 @@ class SphereCollision:
             else:  # two spheres: phi = |c_a - c_b| - r_a - r_b, n = (c_a - c_b) / |c_a - c_b|
                 if kind == "sphere":  # against obstacle spheres (3 x O x S)
                     d = C[:, None, :] - data[0]
-                    dist = np.sqrt(np.einsum("ios,ios->os", d, d))
                 else:  # self pairs (3 x M)
                     d = C.take(self._self_a, axis=1) - C.take(self._self_b, axis=1)
-                    dist = np.sqrt(np.einsum("ip,ip->p", d, d))
+                dist = np.sqrt(np.add.reduce(d * d, axis=0))  # (a ufunc's reduce: no wrapper)
                 np.subtract(dist, self._r_pair[block].reshape(dist.shape),
                             out=phi[block].reshape(dist.shape))
                 np.divide(d, dist, out=n[:, block].reshape(d.shape))
@@ -600,14 +601,14 @@ class SphereCollision:
         if pick.size and pick[-1] >= self._self_start:  # ... less side b where it moves
             first = int(np.searchsorted(pick, self._self_start))
             rel[first:] -= K.take(self._ib.take(pick[first:]), axis=0)
-        projected = np.einsum("pi,pij->pj", n, rel)  # (phidot, n . cddot_0, a) per pair
+        projected = np.matmul(n[:, None], rel)[:, 0]  # (phidot, n . cddot_0, a) per pair
         w = rel[:, :, 0]
         if self._pair_R is None:  # P: all axes (spheres), or kappa 0 (half-spaces: inv 0)
-            across = np.einsum("pi,pi->p", w, w)
+            across = np.vecdot(w, w)
         else:
             local = np.einsum("pji,pj->pi", self._pair_R.take(pick, axis=0), w) * mask.take(
                 pick, axis=1).T  # P w in the obstacle's frame
-            across = np.einsum("pi,pi->p", local, local)
+            across = np.vecdot(local, local)
         phidot = projected[:, 0]
         phiddot0 = projected[:, 1] + (across - phidot * phidot) * inv.take(pick)
         psi, c = self._chain(phi.take(pick), phidot, phiddot0, k)
