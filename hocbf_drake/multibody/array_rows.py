@@ -73,11 +73,17 @@ class _Group:
         self.rows = (slice(int(positions[0]), int(positions[-1]) + 1) if contiguous
                      else positions)
         k = np.array([np.arange(slices[i].start, slices[i].stop) for i in positions])
-        self.k = k  # N x 4 indices of each pair's (p1, q1, p2, q2)
+        # each pair's (p1, q1, p2, q2) in the flat class-K parameters: a block, or N x 4 indices
+        self.k = (slice(int(k[0, 0]), int(k[-1, -1]) + 1) if np.array_equal(
+            k.ravel(), np.arange(k[0, 0], k[0, 0] + k.size)) else k)
         psi = np.array([[psi_starts[i], psi_starts[i] + 1] for i in positions]).ravel()
         self.psi = (slice(int(psi[0]), int(psi[-1]) + 1) if np.array_equal(
             psi, np.arange(psi[0], psi[0] + psi.size)) else psi)
         self.culled = members[0][1].switchable  # only pairs within max_distance in the QP
+
+    def class_k(self, k):
+        """The N x 4 class-K parameters of the group's pairs in the flat parameters k."""
+        return k[self.k].reshape(-1, 4) if isinstance(self.k, slice) else k.take(self.k)
 
 
 class _LimitRows:
@@ -205,18 +211,23 @@ class PlantArrayRows(PlantRows):
         `off` flag). Returns the number of psi entries switched off."""
         group = g.group
         if not g.culled:  # every pair in the QP
-            psi_g, a_g, c_g = group.rows_at(state, k[g.k], index=None if g.all else g.index)
+            psi_g, a_g, c_g = group.rows_at(state, g.class_k(k),
+                                            index=None if g.all else g.index)
             psi[g.psi] = psi_g.ravel()
             a[g.rows], c[g.rows] = a_g, c_g
             return 0
         where = group.enabled_at(state)
         if not g.all:
             where = where.take(g.index)
-        off[g.rows] = ~where
         local = where.nonzero()[0]  # the members in range
         pairs = local if g.all else g.index.take(local)
-        psi_g, a_g, c_g = g.rows_of(state, pairs, k.take(g.k.take(local, axis=0)))
-        rows = g.rows.start + local if isinstance(g.rows, slice) else g.rows.take(local)
+        psi_g, a_g, c_g = g.rows_of(state, pairs, g.class_k(k).take(local, axis=0))
+        if isinstance(g.rows, slice):
+            np.logical_not(where, out=off[g.rows])
+            rows = local + g.rows.start if g.rows.start else local
+        else:
+            off[g.rows] = ~where
+            rows = g.rows.take(local)
         a[rows], c[rows] = a_g, c_g
         G[rows], h[rows] = _unit_rows(a_g, c_g)
         if isinstance(g.psi, slice):  # the group's psi in place, NaN where off

@@ -616,9 +616,8 @@ class SphereCollision:
 
     def _chain(self, phi, phidot, phiddot0, k):
         """(psi, c) of the rows from phi, its rate and phiddot at u = 0 (eq. 10, 18)."""
-        b = phi - self._d_safe
-        psi = np.empty((b.size, 2))
-        psi[:, 0] = b
+        psi = np.empty((phi.size, 2))
+        b = np.subtract(phi, self._d_safe, out=psi[:, 0])
         if (k[:, 1::2] == 1.0).all():  # linear: p s
             p1 = k[:, 0]
             psi1 = psi[:, 1]
