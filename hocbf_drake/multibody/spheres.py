@@ -170,10 +170,12 @@ class SphereCollision:
             if kind == "sphere":
                 self._r_pair[block] += np.repeat(data[1].ravel(), len(radii))
         self._pair_R = self._pair_rotations()
-        self._fixed_normals = np.zeros((3, len(pairs)))  # the half-spaces' outward normals
+        # (n, inv, phi) of `_geometry` before its blocks are written: the half-spaces' outward
+        # normals, inv 0
+        self._geometry_start = np.zeros((5, len(pairs)))
         for kind, block, data in kind_blocks:
             if kind == "half_space":
-                self._fixed_normals[:, block] = data[2].reshape(3, -1)
+                self._geometry_start[:3, block] = data[2].reshape(3, -1)
         link_index = np.repeat(np.arange(len(self._frames)),
                                [len(range(len(self._links))[at]) for _, _, at in self._frames])
         # per pair: the links of its spheres (both sides where b is a robot sphere) as bits
@@ -181,8 +183,10 @@ class SphereCollision:
                             | np.where(self._ib >= 0, np.left_shift(1, link_index[
                                 np.maximum(self._ib, 0)]), 0))
         self._links_by_bits: dict[int, list[int]] = {}  # _links_of's answers
-        # the row of `_products`' W that adds Jdot v to cddot_0 alone
-        self._bias_row = np.eye(1, 2 + model.num_controls, 1)[0]
+        # `_products`' W before v, vdot_0 and M^-1 B are written: its last row adds Jdot v to
+        # cddot_0 alone
+        self._W_start = np.zeros((model.num_velocities + 1, 2 + model.num_controls))
+        self._W_start[-1, 1] = 1.0
         self._name = name
         switchable = max_distance is not None
         self.hocbfs = [SpherePairHOCBF(self, i, class_k=class_k, name=f"{name}[{a}|{b}]",
@@ -413,9 +417,8 @@ class SphereCollision:
                 done[i] = True
             S = JJ.shape[0]
             # one product: every sphere's (J v, J vdot_0 + Jdot v, J M^-1 B)
-            W = np.empty((nv + 1, 2 + self.model.num_controls))
-            W[:nv, 0], W[:nv, 1], W[:nv, 2:], W[nv] = (state.v, state.vdot_drift, state.Minv_B,
-                                                       self._bias_row)
+            W = self._W_start.copy()
+            W[:nv, 0], W[:nv, 1], W[:nv, 2:] = state.v, state.vdot_drift, state.Minv_B
             K = JJ.reshape(3 * S, nv + 1) @ W
             out = entry[2] = (K.reshape(S, 3, -1), JJ[:, :, :nv], JJ[:, :, nv])
         return out
@@ -447,8 +450,8 @@ class SphereCollision:
             return out
         C = self._centres(state)
         N = len(self.pairs)
-        phi = np.empty(N)
-        n, inv = self._fixed_normals.copy(), np.zeros(N)  # half-spaces' n, inv 0
+        start = self._geometry_start.copy()
+        n, inv, phi = start[:3], start[3], start[4]
         mask = None  # all axes, but for the boxes and capsules (one block)
         for kind, block, data in self._blocks:
             if kind == "half_space":  # n . c - (n . p + r)
