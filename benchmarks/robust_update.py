@@ -2,11 +2,15 @@
 
 The iiwa of hocbf_drake.scenarios.arm (14 joint limits, the hand above the
 table and off the wall), numeric route, at the same seeded states (inside
-every barrier's safe set), the nominal control that holds the arm still
-plus noise: the median update time (µs) with no model error, an additive
+every barrier's safe set), under two nominal controls: "holds", the torque
+that holds the arm still plus noise (N(0, 5) N m), and "pushes", that torque
+plus a uniform +-60 N m within 0.95 of the effort limits (most rows then
+bind for some payload). The median update time (µs) with no model error, an additive
 torque box, the same with a viscous part, an estimate's port, a sampled-data
-margin (stated Lipschitz constants, as the scenario caches them), and a
-payload (the cone program: Clarabel), each as a ratio to the nominal update
+margin (stated Lipschitz constants, as the scenario caches them), a
+payload (the cone program: Clarabel), and a point mass of unknown mass at a
+known point (the exact rows: two rotated cones per row, Clarabel), each as
+a ratio to the nominal update
 in the same run, interleaved (each pass times every form once) so that the
 machine's load falls on all alike. Goals (issue 19): robust rows <= 2x a
 nominal update, a cone program <= 4x.
@@ -35,6 +39,9 @@ FORMS = {
     "payload (cone program)": [PayloadError(scenario.PAYLOAD_FRAME, mass_max=5.0,
                                             com_lower=[-0.1, -0.1, 0.05],
                                             com_upper=[0.1, 0.1, 0.25], com_radius=0.1)],
+    "point mass (exact, cones)": [PayloadError(scenario.PAYLOAD_FRAME, mass_max=5.0,
+                                               com_lower=[0.0, 0.0, 0.15],
+                                               com_upper=[0.0, 0.0, 0.15])],
 }
 
 
@@ -55,10 +62,13 @@ def main(argv=None):
         if all(np.all(h.evaluate(x).psi >= 0.0) for h in hocbfs):
             states.append(x)
     context = plant.CreateDefaultContext()
-    nominal = []
+    limit = 0.95 * plant.GetEffortUpperLimits()
+    nominals = {"holds": [], "pushes": []}
     for x in states:
         plant.SetPositionsAndVelocities(context, x)
-        nominal.append(-plant.CalcGravityGeneralizedForces(context) + rng.normal(0, 5, 7))
+        held = -plant.CalcGravityGeneralizedForces(context)
+        nominals["holds"].append(held + rng.normal(0, 5, 7))
+        nominals["pushes"].append(np.clip(held + rng.uniform(-60, 60, 7), -limit, limit))
     timers = {}
     for name, errors in FORMS.items():
         if errors == "sampled":
@@ -72,25 +82,29 @@ def main(argv=None):
             controller.GetInputPort(port_name).FixValue(
                 ctx, np.concatenate([np.zeros(7), np.full(7, 1.0)]))
         timers[name] = (controller, ctx)
-    passes = {name: [] for name in FORMS}
+    passes = {(name, kind): [] for name in FORMS for kind in nominals}
     for _ in range(args.repeats):
-        for name, (controller, ctx) in timers.items():
-            state, nominal_port = controller.get_state_input_port(), \
-                controller.get_nominal_control_input_port()
-            start = time.perf_counter()
-            for x, u in zip(states, nominal, strict=True):
-                state.FixValue(ctx, x)
-                nominal_port.FixValue(ctx, u)
-                controller.EvalUniquePeriodicDiscreteUpdate(ctx)
-            passes[name].append((time.perf_counter() - start) / len(states) * 1e6)
+        for kind, nominal in nominals.items():
+            for name, (controller, ctx) in timers.items():
+                state, nominal_port = controller.get_state_input_port(), \
+                    controller.get_nominal_control_input_port()
+                start = time.perf_counter()
+                for x, u in zip(states, nominal, strict=True):
+                    state.FixValue(ctx, x)
+                    nominal_port.FixValue(ctx, u)
+                    controller.EvalUniquePeriodicDiscreteUpdate(ctx)
+                passes[name, kind].append((time.perf_counter() - start) / len(states) * 1e6)
     print(f"load average {os.getloadavg()[0]:.2f}; {len(states)} states x {args.repeats} "
           "passes, interleaved")
-    base = statistics.median(passes["nominal"])
-    print(f"{'form':26s} {'update (µs)':>12s} {'/ nominal':>10s}")
-    for name, values in passes.items():
-        median = statistics.median(values)
+    print(f"{'form':26s}" + "".join(f" {kind + ' (µs)':>13s} {'/ nominal':>10s}"
+                                    for kind in nominals))
+    for name in FORMS:
+        cells = ""
+        for kind in nominals:
+            median = statistics.median(passes[name, kind])
+            cells += f" {median:13.0f} {median / statistics.median(passes['nominal', kind]):10.2f}"
         goal = "goal <= 4x" if "cone" in name else ("" if name == "nominal" else "goal <= 2x")
-        print(f"{name:26s} {median:12.0f} {median / base:10.2f}   {goal}")
+        print(f"{name:26s}{cells}   {goal}")
     return passes
 
 

@@ -21,7 +21,11 @@ The forms here:
   frame, its centre of mass in a box, its rotational inertia about it of
   norm <= inertia_max (numeric route). It changes M and the bias, so the
   error depends on u; the robust row is a second-order cone in u (see
-  `payload_cones`): certified for every payload of the set, not tight.
+  `payload_cones`): certified for every payload of the set, not tight. A
+  point mass at a known point (a box of one point, no inertia: only the mass
+  unknown) gets the exact robust row instead (`payload_mass_terms`): two
+  small cones per row, the row then holding for every mass and at the
+  answer attained by one of them.
 - `ParameterBox`: bounded run-time parameters of a ControlAffineModel (the
   ACC's mass and rolling resistance): the row holds at every vertex of the
   box, which is every value in it where the row is affine in each parameter
@@ -58,6 +62,7 @@ from math import sqrt
 
 import numpy as np
 from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.solvers import ClarabelSolver, MathematicalProgram
 from pydrake.symbolic import Variable
 
 __all__ = [
@@ -70,8 +75,13 @@ __all__ = [
     "as_model_errors",
     "check_model_error",
     "effort_factor",
+    "lukacs_cones",
+    "mass_polynomials",
+    "mass_worst_case",
     "payload_cones",
+    "payload_mass_terms",
     "sampled_data_margin",
+    "torque_reach",
 ]
 
 
@@ -160,7 +170,11 @@ class PayloadError:
     `com_radius` of the box's centre if given, rotational inertia about c of
     spectral norm <= inertia_max (0: a point mass). See `payload_cones` for
     the row it gives (it takes c in the ball about the box's centre that
-    holds the box, or of com_radius if smaller).
+    holds the box, or of com_radius if smaller): certified, not tight. A
+    point mass at a known point (com_lower == com_upper, inertia_max 0) gets
+    the exact row instead (`payload_mass_terms`), unless a torque error is
+    stated beside it (which acts through the payload's mass matrix: the
+    certified cones take it) or a second payload.
 
     Args:
         frame: the frame (name or Frame) the payload is fixed to.
@@ -196,6 +210,12 @@ class PayloadError:
     def center(self):
         """The centre of the box (in the frame)."""
         return 0.5 * (np.asarray(self.com_lower, float) + np.asarray(self.com_upper, float))
+
+    @property
+    def is_point_mass(self):
+        """True where only the mass is unknown (a box of one point, no inertia): the
+        rows are then exact (`payload_mass_terms`)."""
+        return self.inertia_max == 0.0 and tuple(self.com_lower) == tuple(self.com_upper)
 
     @property
     def radius(self):
@@ -369,7 +389,7 @@ def sampled_data_margin(state, error, lipschitz):
     return L_q @ dq + L_v @ dv
 
 
-def payload_cones(state, error, frame, w):
+def payload_cones(state, error, frame, w, torque=None):
     """The second-order cone form of a payload's worst case at a PlantState.
 
     With M the model's mass matrix (M = L L^T) and vdot_0(u) = M^-1 (B u +
@@ -396,6 +416,13 @@ def payload_cones(state, error, frame, w):
     u: the cones `t1 >= |E1 u + e1|`, `t2 >= |E2 u + e2|`. Certified for every
     payload of the set; not tight (the tests measure how far from the worst
     sampled payload).
+
+    A torque error d beside the payload (`torque`, see `torque_reach`) acts
+    through the mass matrix with the payload in it: `M vdot = ... + d + J_c^T
+    F` gives `F = -Lambda (e_c(u) + J_c M^-1 d)` (and alpha moves by `J_r
+    M^-1 d`), so the norms take `|J_c M^-1 d|` and `|J_r M^-1 d|` on top, at
+    their largest over the d stated (the row's own `w M^-1 d` is the torque
+    error's margin).
 
     Returns:
         (coef, const, cones): per row the coefficients (of t1, t2) and the
@@ -428,7 +455,140 @@ def payload_cones(state, error, frame, w):
     E1, e1 = J_c @ state.Minv_B, J_c @ state.vdot_drift + bias.translational() - gravity
     E2, e2 = J_r @ state.Minv_B, J_r @ state.vdot_drift + bias.rotational()
     c2 = k * rho + s * sigma_r * iota
-    return np.column_stack([k, c2]), c2 * spin, [(E1, e1), (E2, e2)]
+    const = c2 * spin
+    if torque is not None:  # |e_c + J_c M^-1 d| <= |e_c| + max |J_c M^-1 d|, alpha alike
+        const = const + k * torque_reach(Minv_J[:, 3:].T, *torque) + c2 * torque_reach(
+            Minv_J[:, :3].T, *torque)
+    return np.column_stack([k, c2]), const, [(E1, e1), (E2, e2)]
+
+
+def torque_reach(X, center, box, ball):
+    """The largest `|X d|_2` over torques d = center + b + e, `|b_j| <= box_j`, `|e|_2 <=
+    ball` (an upper bound: the triangle inequality over the columns of X)."""
+    return (float(np.linalg.norm(X @ center)) + float(np.linalg.norm(X, axis=0) @ box)
+            + float(np.linalg.norm(X, 2)) * ball)
+
+
+def payload_mass_terms(state, error, frame, w):
+    """The exact worst case of a point mass of unknown mass at a known point, per row.
+
+    With `payload_cones`' notation at the point c (A = J_c M^-1 J_c^T = V
+    diag(lambda) V^T, beta_i = J_c M^-1 w_i, e_c(u) = E1 u + e1), a mass m
+    moves row i by `-beta_i . m (I + m A)^-1 e_c(u)`, which with s = m /
+    mass_max in [0, 1] and k_l = mass_max lambda_l is::
+
+        -f_i(s, u),   f_i(s, u) = sum_l g_il(u) s / (1 + k_l s),
+        g_il(u) = mass_max (V^T beta_i)_l (V^T e_c(u))_l    (affine in u).
+
+    The robust row is `a . u + c - f_i(s, u) >= 0` for every s in [0, 1]
+    (`mass_worst_case` gives the worst s at a u, `mass_polynomials` the
+    cubic that two cones keep >= 0).
+
+    Returns:
+        (k, G, g0): k (3), G (rows x 3 x q) and g0 (rows x 3) with g_i(u) =
+        G_i u + g0_i.
+    """
+    plant, context = state.model.plant, state.context()
+    world = plant.world_frame()
+    ix = state.model._velocities
+    J_c = plant.CalcJacobianTranslationalVelocity(context, JacobianWrtVariable.kV, frame,
+                                                  error.center, world, world)[:, ix]
+    bias = plant.CalcBiasTranslationalAcceleration(context, JacobianWrtVariable.kV, frame,
+                                                   error.center, world, world).reshape(3)
+    lam, V = np.linalg.eigh(J_c @ state.solve_mass(J_c.T))
+    m = float(error.mass_max)
+    gravity = plant.gravity_field().gravity_vector()
+    beta = m * (V.T @ (J_c @ state.solve_mass(w.T))).T  # rows x 3
+    G = beta[:, :, None] * (V.T @ (J_c @ state.Minv_B))[None]
+    g0 = beta * (V.T @ (J_c @ state.vdot_drift + bias - gravity))[None]
+    return m * np.maximum(lam, 0.0), G, g0
+
+
+def mass_polynomials(k, G, g0):
+    """(D, P, p): `f_i(s, u) = N_i(s, u) / D(s)` (`payload_mass_terms`) as polynomials in s.
+
+    `D(s) = prod_l (1 + k_l s)` (> 0 on [0, 1]) and `N_i(s, u) = sum_l g_il(u) s
+    prod_{j != l} (1 + k_j s)`, a cubic affine in u: D (4), the coefficients of
+    1, s, s^2, s^3; P (rows x 4 x q) and p (rows x 4), N_i = P_i u + p_i.
+    """
+    pairs = np.array([k[1] * k[2], k[0] * k[2], k[0] * k[1]])  # the other two's product
+    D = np.array([1.0, k.sum(), pairs.sum(), k.prod()])
+    S = np.column_stack([np.zeros(3), np.ones(3), k.sum() - k, pairs])  # s prod_{j != l}
+    return D, np.matmul(S.T, G), g0 @ S
+
+
+# Q_1's entries (p_1 + p_0 - 2 y1, p_3 + y2, (p_2 - y2) / 2 + y1), then Q_2's (p_0, y2, y1)
+_LUKACS_P = np.array([[1.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0], [0.0, 0.0, 0.5, 0.0],
+                      [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]])
+_LUKACS_Y = np.array([[-2.0, 0.0], [0.0, 1.0], [1.0, -0.5], [0.0, 0.0], [0.0, 1.0], [1.0, 0.0]])
+
+
+def lukacs_cones(G, h, y):
+    """Rotated Lorentz cones in z that hold iff each cubic p_i(s) = sum_k (G_ik z + h_ik) s^k
+    is >= 0 on [0, 1], for some value of z at the indices y_i = (y_i1, y_i2).
+
+    Markov-Lukacs: a polynomial of degree <= 3 is >= 0 on [0, 1] iff p = s
+    sigma_1 + (1 - s) sigma_2 with sigma_k = [1 s] Q_k [1 s]^T, Q_k >= 0 (2 x 2).
+    Matching coefficients, Q_2 = [[p_0, y1], [y1, y2]] and Q_1 = [[p_1 + p_0 -
+    2 y1, (p_2 - y2 + 2 y1) / 2], [., p_3 + y2]]; a 2 x 2 matrix [[x0, x2], [x2,
+    x1]] is >= 0 iff x0 x1 >= x2^2, x0, x1 >= 0 (a rotated Lorentz cone).
+
+    Args:
+        G: rows x 4 x n, h: rows x 4 (the coefficients of 1, s, s^2, s^3); y:
+            rows x 2 indices of z.
+
+    Returns:
+        (A, b), rows x 2 x 3 x n and rows x 2 x 3: `A_ik z + b_ik` in the
+        rotated cone, k = 0 for Q_1, 1 for Q_2.
+    """
+    G, h = np.asarray(G, dtype=float), np.asarray(h, dtype=float)
+    A = _LUKACS_P @ G  # rows x 6 x n: the p part of each cone's three entries
+    rows = np.arange(len(G))[:, None]
+    y = np.asarray(y, dtype=int)
+    A[rows, :, y[:, :1]] += _LUKACS_Y[:, 0]
+    A[rows, :, y[:, 1:]] += _LUKACS_Y[:, 1]
+    A = A.reshape(len(G), 2, 3, G.shape[2])
+    b = (h @ _LUKACS_P.T).reshape(len(G), 2, 3)
+    return A, b
+
+
+def mass_worst_case(k, g):
+    """max over s in [0, 1] of `f_i(s) = sum_l g_il s / (1 + k_l s)` per row, and the s.
+
+    k: 3 values >= 0, g: rows x 3 (`payload_mass_terms` at a u). f_i(0) = 0,
+    so the maximum is >= 0; it is at 0, 1 or a real root in (0, 1) of
+    `f_i'(s) prod_l (1 + k_l s)^2 = sum_l g_il prod_{j != l} (1 + k_j s)^2`
+    (degree <= 4), the roots the eigenvalues of companion matrices, every
+    row in one call. Every candidate (the real part of every root, clipped
+    to [0, 1]) is a mass of the set, so a spurious one cannot raise the
+    maximum.
+    """
+    g = np.asarray(g, dtype=float).reshape(-1, 3)
+    n = len(g)
+    if n == 0:
+        return np.zeros(0), np.zeros(0)
+    a, b = k[[1, 0, 0]], k[[2, 2, 1]]  # the other two k of each term
+    # (1 + a s)^2 (1 + b s)^2, per term: the numerator of f' is g . these, s^0..s^4
+    R = g @ np.column_stack([np.ones(3), 2.0 * (a + b), a * a + b * b + 4.0 * a * b,
+                             2.0 * a * b * (a + b), (a * b) ** 2])
+    lead = R[:, 4]
+    regular = np.abs(lead) > 1e-12 * np.abs(R).max(axis=1)
+    companion = np.zeros((n, 4, 4))
+    companion[:, 1:, :3] = np.eye(3)
+    companion[:, :, 3] = -R[:, :4] / np.where(regular, lead, 1.0)[:, None]
+    s = np.ones((n, 6))  # the candidates: 1, 0 and the roots
+    s[:, 1] = 0.0
+    s[:, 2:] = np.linalg.eigvals(companion).real
+    for row in np.flatnonzero(~regular):  # a numerator of degree < 4 (or none)
+        found = (np.polynomial.polynomial.polyroots(R[row]).real if R[row].any()
+                 else np.zeros(0))
+        s[row, 2:] = 0.0
+        s[row, 2:2 + len(found)] = found
+    np.clip(s, 0.0, 1.0, out=s)
+    values = (s[:, :, None] / (1.0 + s[:, :, None] * k) * g[:, None, :]).sum(axis=2)
+    best = values.argmax(axis=1)
+    rows = np.arange(n)
+    return values[rows, best], s[rows, best]
 
 
 def effort_factor(a, c, u_min, u_max):
@@ -475,7 +635,8 @@ def check_model_error(model, hocbfs, model_error, states, *, times=None, paramet
     `max_u a . u + c - margin(u)`; a negative best means the bound on the model
     error is too large for the control bound there (the QP must fail at that
     state, whatever the other rows). Linear margins are maximised in closed
-    form; a payload's cone margin by a small cone program (Clarabel).
+    form; a payload's cone margin by a small cone program (Clarabel), a point mass's
+    exact one by its two cones per row (`lukacs_cones`).
 
     Args:
         model, hocbfs: the model and the HOCBFs of the filter.
@@ -487,8 +648,6 @@ def check_model_error(model, hocbfs, model_error, states, *, times=None, paramet
     Returns:
         A ModelErrorCheck.
     """
-    from pydrake.solvers import ClarabelSolver, MathematicalProgram
-
     errors = as_model_errors(model_error)
     source = model.row_source(hocbfs, [], model_error=errors)
     k = (np.concatenate([h.class_k_defaults for h in hocbfs]) if class_k_parameters is None
@@ -506,7 +665,12 @@ def check_model_error(model, hocbfs, model_error, states, *, times=None, paramet
         for i in range(len(c_all)):  # each QP row (cones: one per HOCBF)
             h = hocbfs[i if owner is None else owner[i]]
             a, c = a_all[i], c_all[i]
-            if not cones:
+            if rows.layout.point_mass:
+                terms, G, g0 = rows.mass()
+                u = _best_over_masses(a, c, terms, G[i], g0[i], u_min, u_max)
+                worst = float(mass_worst_case(terms, G[i] @ u + g0[i])[0][0])
+                best, margin = float(a @ u + c - worst), float(mu[i] + worst)
+            elif not cones:
                 u = np.where(a > 0, u_max, np.where(a < 0, u_min, 0.0))
                 best, margin = float(a @ u + c), float(mu[i])
             else:
@@ -531,3 +695,23 @@ def check_model_error(model, hocbfs, model_error, states, *, times=None, paramet
                                  "effort": effort_factor(a, c, u_min, u_max),
                                  "vertex": "" if owner is None else source.row_labels[i]})
     return ModelErrorCheck(holds=not failures, failures=failures, states=len(states))
+
+
+def _best_over_masses(a, c, k, G, g0, u_min, u_max):
+    """The u in the bound that makes a row's least value over the masses largest: the
+    largest tau with `(a . u + c - tau) D(s) - N(s, u) >= 0` on [0, 1] (lukacs_cones;
+    the row's terms k, G (3 x q), g0 (3) of `payload_mass_terms`)."""
+    D, P, p = mass_polynomials(k, G[None], g0[None])
+    P, p = P[0], p[0]
+    q = len(a)
+    prog = MathematicalProgram()
+    z = prog.NewContinuousVariables(q + 3, "z")  # u, tau, y1, y2
+    prog.AddBoundingBoxConstraint(u_min, u_max, z[:q])
+    G = np.zeros((1, 4, q + 3))
+    G[0, :, :q] = a[None, :] * D[:, None] - P
+    G[0, :, q] = -D
+    A, b = lukacs_cones(G, (c * D - p)[None], [[q + 1, q + 2]])
+    for A_k, b_k in zip(A[0], b[0], strict=True):
+        prog.AddRotatedLorentzConeConstraint(A_k, b_k, z)
+    prog.AddLinearCost(-np.eye(1, q + 3, q)[0], 0.0, z)
+    return np.clip(ClarabelSolver().Solve(prog).GetSolution(z[:q]), u_min, u_max)

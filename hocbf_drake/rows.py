@@ -34,8 +34,11 @@ class RowLayout:
     (hocbf_drake.robust), each row's model-error margin (nr) and the cone
     data (`cone_dims`: per barrier the coefficients of the cone variables
     t_k, nb x K row-major; then per cone k its E_k (d_k x q, row-major) and
-    e_k, `t_k >= |E_k u + e_k|`), and, with a `row_owner`, each HOCBF's
-    nominal row (a: nb x q row-major, then c: nb).
+    e_k, `t_k >= |E_k u + e_k|`), the terms of a point mass of unknown mass
+    (with `mass=True`, flagged `point_mass`: k, 3 values, then G, nr x 3 x q
+    row-major, then g0, nr x 3; hocbf_drake.robust.payload_mass_terms), and,
+    with a `row_owner`, each HOCBF's nominal row (a: nb x q row-major, then c:
+    nb).
 
     nr, the number of HOCBF rows of the QP, is nb (one row per HOCBF)
     unless `row_owner` gives the HOCBF (index) of each row: several rows
@@ -44,7 +47,7 @@ class RowLayout:
     """
 
     _BLOCKS = ("rows", "bounds", "psi", "enabled", "barrier_a", "barrier_c", "extra",
-               "model_error", "cones", "nominal")
+               "model_error", "cones", "mass", "nominal")
     # the slice of each block, set in __init__
     rows: slice
     bounds: slice
@@ -55,10 +58,12 @@ class RowLayout:
     extra: slice
     model_error: slice
     cones: slice
+    mass: slice
     nominal: slice
 
     def __init__(self, *, num_barriers, num_clfs, num_controls, num_psi, num_enabled,
-                 num_extra=0, model_error=False, cone_dims=(), row_owner=None):
+                 num_extra=0, model_error=False, cone_dims=(), mass=False,
+                 row_owner=None):
         nb, nc, q = int(num_barriers), int(num_clfs), int(num_controls)
         owner = None if row_owner is None else np.asarray(row_owner, dtype=int)
         self.row_owner = owner
@@ -67,9 +72,11 @@ class RowLayout:
         self.shape = (nr + nc, q + nc)
         self.a_shape = (nr, q)
         self.cone_dims = tuple(int(d) for d in cone_dims)
+        self.point_mass = bool(mass)
         cones = nr * len(self.cone_dims) + sum(d * (q + 1) for d in self.cone_dims)
         sizes = ((nr + nc) * (q + nc), nr + nc, num_psi, num_enabled, nr * q, nr, num_extra,
-                 nr if model_error or cone_dims else 0, cones,
+                 nr if model_error or cone_dims or mass else 0, cones,
+                 3 + nr * 3 * (q + 1) if mass else 0,
                  0 if row_owner is None else nb * (q + 1))
         start = 0
         for name, size in zip(self._BLOCKS, sizes, strict=True):
@@ -111,11 +118,11 @@ class RowValues:
 
     @classmethod
     def from_arrays(cls, layout, *, G, h, psi, enabled, barrier_a, barrier_c, extra=(),
-                    model_error=(), cones=(), nominal=()):
+                    model_error=(), cones=(), mass=(), nominal=()):
         """The RowValues of these arrays (in the blocks of layout)."""
         values = []
         for block in (G, h, psi, enabled, barrier_a, barrier_c, extra, model_error, cones,
-                      nominal):
+                      mass, nominal):
             values += np.ravel(block).tolist()
         return cls(values, layout)
 
@@ -174,6 +181,13 @@ class RowValues:
             cones.append((E, e))
             start += d * (q + 1)
         return coef, cones
+
+    def mass(self):
+        """(k (3), G (nr x 3 x q), g0 (nr x 3)) of a point mass's terms (see RowLayout)."""
+        values = self._array("mass")
+        nr, q = self.layout.a_shape
+        return values[:3], values[3:3 + nr * 3 * q].reshape(nr, 3, q), values[
+            3 + nr * 3 * q:].reshape(nr, 3)
 
 
 class SymbolicRows:

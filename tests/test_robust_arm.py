@@ -211,6 +211,41 @@ def test_every_sampled_payload_moves_a_row_by_less_than_its_cone_margin():
         assert worst[4] > 0.4
 
 
+def test_a_payload_beside_a_torque_error_keeps_the_error_s_push_through_the_payload():
+    """A 10 kg point mass and a 60 N m torque box at once (the certified cones: the torque
+    acts through the mass matrix with the payload in it): no sampled (mass, torque vertex)
+    at 4 states x 2 controls moves a row by more than its margin. Without the payload's
+    share of the torque (|J_c M^-1 d| in the cones' norms) a joint limit's move reached 1.08
+    times its margin here."""
+    model_plant = iiwa14_control_plant()
+    mb = MultibodyModel(plant=model_plant)
+    hocbfs = arm_barriers(mb)
+    centre, D = np.array([0.0, 0.0, 0.12]), 60.0
+    errors = [PayloadError(LINK7, mass_max=10.0, com_lower=centre, com_upper=centre),
+              AdditiveError(D, on="torque")]
+    plant, body = payload_plant()
+    context, model_context = plant.CreateDefaultContext(), model_plant.CreateDefaultContext()
+    limit = model_plant.GetEffortUpperLimits() - D
+    rng = np.random.default_rng(6)
+    worst = np.zeros(len(hocbfs))
+    for x in states(model_plant, 4, seed=7):
+        rows = rows_with(mb, hocbfs, errors, x)
+        coef, cones = rows.cones()
+        w = row_gradients(model_plant, x)
+        gravity = -model_plant.CalcGravityGeneralizedForces(_at(model_plant, x))
+        for u in (gravity, np.clip(gravity + rng.uniform(-20, 20, 7), -limit, limit)):
+            margin = rows.model_error + coef @ [np.linalg.norm(E @ u + e) for E, e in cones]
+            base = accelerations(model_plant, model_context, x, u)
+            for _ in range(150):
+                body.SetSpatialInertiaInBodyFrame(context, SpatialInertia.MakeFromCentralInertia(
+                    10.0 * rng.uniform() ** 0.2, centre, RotationalInertia(0.0, 0.0, 0.0)))
+                d = D * rng.choice([-1.0, 1.0], 7)
+                move = w @ (accelerations(plant, context, x, u, d) - base)
+                assert np.all(move >= -margin - 1e-9)
+                worst = np.maximum(worst, -move / margin)
+    assert worst.max() > 0.4  # measured 0.55: the bound is not vacuous
+
+
 def _at(plant, x):
     context = plant.CreateDefaultContext()
     plant.SetPositionsAndVelocities(context, x)

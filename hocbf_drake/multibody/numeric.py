@@ -61,6 +61,7 @@ from hocbf_drake.robust import (
     additive_margin,
     as_model_errors,
     payload_cones,
+    payload_mass_terms,
     sampled_data_margin,
 )
 from hocbf_drake.rows import RowLayout, RowValues
@@ -399,13 +400,19 @@ class PlantRows:
         self._nb, self._q = len(self._hocbfs), model.num_controls
         self._payloads = [(e, frame) for e, frame in self._errors
                           if isinstance(e, PayloadError)]
+        # one point mass of unknown mass, no torque error beside it: the exact rows
+        self._mass = len(self._payloads) == 1 and self._payloads[0][0].is_point_mass and not any(
+            isinstance(e, EstimatedTorqueError) or (isinstance(e, AdditiveError)
+                                                    and e.on == "torque")
+            for e, _ in self._errors)
         self._lipschitz = {id(error): self._lipschitz_of(error) for error, _ in self._errors
                            if isinstance(error, SampledDataError)}
         self.layout = RowLayout(num_barriers=self._nb, num_clfs=0, num_controls=self._q,
                                 num_psi=self.psi_owner.size, num_enabled=self.switchable.size,
                                 num_extra=len(self.extra_names),
                                 model_error=bool(self._errors),
-                                cone_dims=(3, 3) * len(self._payloads))
+                                cone_dims=() if self._mass else (3, 3) * len(self._payloads),
+                                mass=self._mass)
 
     def _state(self, x, t, theta, inputs):
         """The PlantState at x, with the abstract inputs (OverflowError if x or theta is not
@@ -426,7 +433,7 @@ class PlantRows:
         on = np.ones(nb)
         psi, extra = [np.nan] * self.psi_owner.size, []
         w = np.zeros((nb, self._model.num_velocities)) if self._errors else None
-        mu, cones = np.zeros(nb if self._errors else 0), []
+        mu, cones, mass = np.zeros(nb if self._errors else 0), [], np.zeros(0)
         k = np.asarray(k, dtype=float).tolist()  # floats: the class-K jets' fastest arguments
         with np.errstate(all="ignore"):
             try:
@@ -448,7 +455,7 @@ class PlantRows:
                     if w is not None:
                         w[i] = w_i
                 if self._errors:
-                    mu, cones = self._model_error(state, w)
+                    mu, cones, mass = self._model_error(state, w)
                     c -= mu  # the robust row: a . u + c - mu (- the cones' part) >= 0
             except (OverflowError, ZeroDivisionError):  # no finite row: NON_FINITE
                 a[:], c[:] = np.nan, np.nan
@@ -456,16 +463,18 @@ class PlantRows:
                 extra = [np.nan] * len(self.extra_names)
                 mu[:] = np.nan
                 cones = [np.full(self.layout.cones.stop - self.layout.cones.start, np.nan)]
+                mass = np.full(self.layout.mass.stop - self.layout.mass.start, np.nan)
             G, h = unit_rows(a, c, np.zeros((0, q)), np.zeros(0))
         return RowValues.from_arrays(self.layout, G=G, h=h, psi=psi, enabled=on[self.switchable],
                                      barrier_a=a, barrier_c=c, extra=extra, model_error=mu,
                                      cones=np.concatenate([np.ravel(v) for v in cones])
-                                     if cones else ())
+                                     if cones else (), mass=mass)
 
     def _model_error(self, state, w):
-        """(mu, cone data): each row's margin that does not depend on u, and the cones'."""
+        """(mu, cone data, mass terms): each row's margin that does not depend on u, the
+        cones', and a point mass's terms (k, G, g0 flat; none if no point mass)."""
         mu = np.zeros(self._nb)
-        coefs, cones = [], []
+        coefs, cones, mass = [], [], np.zeros(0)
         for error, frame in self._errors:
             if isinstance(error, AdditiveError):
                 weights = w if error.on == "acceleration" else state.solve_mass(w.T).T
@@ -477,14 +486,37 @@ class PlantRows:
                 mu += np.abs(wMinv) @ estimate[nv:] - wMinv @ estimate[:nv]
             elif isinstance(error, SampledDataError):
                 mu += sampled_data_margin(state, error, self._lipschitz[id(error)])
+            elif self._mass:
+                mass = np.concatenate([np.ravel(v) for v in
+                                       payload_mass_terms(state, error, frame, w)])
             else:
-                coef, const, payload = payload_cones(state, error, frame, w)
+                coef, const, payload = payload_cones(state, error, frame, w,
+                                                     self._torque_set(state))
                 mu += const
                 coefs.append(coef)
                 cones.extend(payload)
         if not coefs:
-            return mu, []
-        return mu, [np.hstack(coefs)] + [v for E, e in cones for v in (E, e)]
+            return mu, [], mass
+        return mu, [np.hstack(coefs)] + [v for E, e in cones for v in (E, e)], mass
+
+    def _torque_set(self, state):
+        """(center, box, ball) of the torque errors stated beside a payload (see
+        robust.torque_reach), or None: the sum of every AdditiveError on the torque and
+        every EstimatedTorqueError (r +- E) at this state."""
+        nv = self._model.num_velocities
+        center, box, ball, any_ = np.zeros(nv), np.zeros(nv), 0.0, False
+        for error, _ in self._errors:
+            if isinstance(error, AdditiveError) and error.on == "torque":
+                bound, gain = error.sized(nv)
+                if error.norm == "2":
+                    ball += float(bound[0])
+                else:
+                    box = box + bound + gain * np.abs(state.v)
+                any_ = True
+            elif isinstance(error, EstimatedTorqueError):
+                estimate = np.asarray(state.inputs[error.port], dtype=float)
+                center, box, any_ = center + estimate[:nv], box + estimate[nv:], True
+        return (center, box, ball) if any_ else None
 
     def lipschitz(self, error):
         """(L_q, L_v), rows x nq and rows x nv, the rows' Lipschitz constants of a

@@ -355,8 +355,11 @@ def _measured(builder, config, state_port):
     return offset.get_output_port()
 
 
-def build(config, *, filtered=True, meshcat=None):
+def build(config, *, filtered=True, meshcat=None, model_error=None):
     """The Diagram: simulated arm, nominal controller, (filter), loggers; and its parts.
+
+    model_error: the filter's statement of the model error in place of the
+    one config.filter gives (`model_errors`), or None.
 
     Returns:
         {"diagram", "plant", "arm", "model" (the MultibodyModel), "hocbfs",
@@ -395,7 +398,8 @@ def build(config, *, filtered=True, meshcat=None):
     if filtered:  # the filter goes into the nominal -> plant connection
         parts["filter"] = filter_ = add_safety_filter(
             builder, model=mb.model, hocbfs=hocbfs, dt=config.dt, plant_state_port=measured,
-            plant_actuation_port=actuation_port, model_error=model_errors(config, controlled),
+            plant_actuation_port=actuation_port,
+            model_error=model_errors(config, controlled) if model_error is None else model_error,
             actuation_delay=0 if config.filter == "nominal" else config.delay_steps,
             estimator=observer)
         parts["loggers"] = add_safety_filter_loggers(builder, controller=filter_,
@@ -433,13 +437,14 @@ def initial_context(parts, noise_seed=0):
     return context
 
 
-def run(config=ArmConfig(), meshcat=None, *, nominal_margins=True):
+def run(config=ArmConfig(), meshcat=None, *, nominal_margins=True, model_error=None):
     """The filtered run: (SafetyFilterRun, parts, wall seconds).
 
     nominal_margins=False skips the nominal control's row margins (what
-    `outcome` does not read; see `simulate_safety_filter`).
+    `outcome` does not read; see `simulate_safety_filter`); model_error: as
+    `build`'s.
     """
-    parts = build(config, meshcat=meshcat)
+    parts = build(config, meshcat=meshcat, model_error=model_error)
     context = initial_context(parts, config.noise_seed)
     start = time.perf_counter()
     result = simulate_safety_filter(parts["diagram"], parts["loggers"], context=context,

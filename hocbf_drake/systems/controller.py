@@ -17,7 +17,7 @@ from hocbf_drake.model import ControlAffineModel, ModelBase
 from hocbf_drake.qp import HocbfClfQp, QpResult, QpSolver, QpStatus, all_finite
 from hocbf_drake.robust import as_model_errors, effort_factor
 from hocbf_drake.rows import RowSource
-from hocbf_drake.socp import RobustSocp
+from hocbf_drake.socp import MassSocp, RobustSocp
 from hocbf_drake.systems.contexts import own_context
 
 __all__ = ["Diagnostics", "DiagnosticsLayout", "HocbfClfController", "InfeasibleQpError"]
@@ -220,7 +220,9 @@ class HocbfClfController(LeafSystem):
             of that error, so it holds for the true plant whenever the error
             is inside the bound. The margin each row kept is on `diagnostics`
             (`Diagnostics.model_error`). A PayloadError makes the QP a cone
-            program (hocbf_drake.socp, Clarabel); the other forms keep it a QP.
+            program (hocbf_drake.socp, Clarabel): exact for a point mass of
+            unknown mass at a known point, certified otherwise; the other
+            forms keep it a QP.
             A ParameterBox gives an HOCBF whose row uses a boxed parameter one
             QP row per vertex (hocbf_drake.robust_symbolic); its diagnostics
             stay one per HOCBF (active if any row is, margin the least, model
@@ -297,10 +299,11 @@ class HocbfClfController(LeafSystem):
             solver=solver, fallback=fallback, active_set=active_set)
         self._arrays = getattr(self._rows, "arrays", False)  # rows as arrays (many rows)
         cone_dims = self._rows.layout.cone_dims
-        self._socp = None if not cone_dims else RobustSocp(
-            num_controls=q, num_barriers=len(hocbfs), cone_dims=cone_dims, u_min=model.u_min,
-            u_max=model.u_max, control_weight=control_weight)
-        if cone_dims and (clfs or intersample is not None):
+        bounds = dict(num_controls=q, num_barriers=len(hocbfs), u_min=model.u_min,
+                      u_max=model.u_max, control_weight=control_weight)
+        self._socp = (MassSocp(**bounds) if self._rows.layout.point_mass else
+                      RobustSocp(cone_dims=cone_dims, **bounds) if cone_dims else None)
+        if self._socp is not None and (clfs or intersample is not None):
             raise ValueError("a PayloadError's cone rows take no CLF and no intersample "
                              "option (a safety filter's program)")
         self._num_barriers, self._num_controls = len(hocbfs), q
@@ -385,8 +388,9 @@ class HocbfClfController(LeafSystem):
         return self._qp
 
     @property
-    def socp(self) -> RobustSocp | None:
-        """The RobustSocp solved instead of the QP with a PayloadError, or None."""
+    def socp(self) -> RobustSocp | MassSocp | None:
+        """The cone program solved instead of the QP with a PayloadError (a MassSocp for a
+        point mass of unknown mass), or None."""
         return self._socp
 
     @property
@@ -562,15 +566,12 @@ class HocbfClfController(LeafSystem):
         if not known or not all_finite(used):
             h = [nan] * len(h)  # a flag or a psi in use is not finite: no QP (NON_FINITE)
         if self._socp is not None:  # a payload: the cone program
-            coef, cones = rows.cones()
             on = np.array([i not in off for i in range(self._num_barriers)])
             if any(map(isnan, h)):  # a flag or a psi in use is not finite: NON_FINITE
-                coef = np.full_like(coef, nan)
-            result, norms = self._socp.solve(rows.barrier_a, rows.barrier_c, coef, cones,
-                                             on=on, u_nominal=u_nom)
+                u_nom = np.full(len(u_nom), nan)
+            result, used = self._socp.solve_rows(rows, on, u_nom)
             return self._finish(t, x, theta, rows, psi, result, off=off,
-                                robust=rows.model_error + coef @ np.nan_to_num(norms),
-                                strict=strict)
+                                robust=rows.model_error + np.nan_to_num(used), strict=strict)
         result = self._qp.solve_flat(G, h, u_nom)
         return self._finish(t, x, theta, rows, psi, result, off=off, mu=mu,
                             robust=rows.model_error if self._model_errors else None,
