@@ -213,8 +213,8 @@ class PayloadError:
 
     @property
     def is_point_mass(self):
-        """True where only the mass is unknown (a box of one point, no inertia): the
-        rows are then exact (`payload_mass_terms`)."""
+        """Whether only the mass is unknown (a box of one point and no inertia), which
+        makes the rows exact (`payload_mass_terms`)."""
         return self.inertia_max == 0.0 and tuple(self.com_lower) == tuple(self.com_upper)
 
     @property
@@ -463,8 +463,11 @@ def payload_cones(state, error, frame, w, torque=None):
 
 
 def torque_reach(X, center, box, ball):
-    """The largest `|X d|_2` over torques d = center + b + e, `|b_j| <= box_j`, `|e|_2 <=
-    ball` (an upper bound: the triangle inequality over the columns of X)."""
+    """An upper bound of the largest 2-norm of X d over the torques d stated.
+
+    d = center + b + e with `|b_j| <= box_j` and `|e|_2 <= ball`: the bound is
+    the triangle inequality over the columns of X.
+    """
     return (float(np.linalg.norm(X @ center)) + float(np.linalg.norm(X, axis=0) @ box)
             + float(np.linalg.norm(X, 2)) * ball)
 

@@ -49,17 +49,17 @@ class _ConeProgram:
         self._u_min = np.asarray(u_min, dtype=float).reshape(q)
         self._u_max = np.asarray(u_max, dtype=float).reshape(q)
         self._tol, self._active_tol = float(feasibility_tolerance), float(active_tolerance)
-        prog = self._prog = MathematicalProgram()
-        self._z = np.concatenate([prog.NewContinuousVariables(q, "u"),
-                                  prog.NewContinuousVariables(extra, "t")])
-        n = self._n = q + extra
+        prog = self.prog = MathematicalProgram()
+        self.z = np.concatenate([prog.NewContinuousVariables(q, "u"),
+                                 prog.NewContinuousVariables(extra, "t")])
+        n = self.n = q + extra
         self._Q = np.zeros((n, n))
         self._Q[:q, :q] = 2.0 * self._H
-        self._cost = prog.AddQuadraticCost(self._Q, np.zeros(n), self._z,
+        self._cost = prog.AddQuadraticCost(self._Q, np.zeros(n), self.z,
                                            is_convex=True).evaluator()
         prog.AddBoundingBoxConstraint(np.concatenate([self._u_min, np.full(extra, extra_lower)]),
                                       np.concatenate([self._u_max, np.full(extra, inf)]),
-                                      self._z)
+                                      self.z)
         self._solver = ClarabelSolver()
         # Clarabel's defaults (1e-8), then, where that answer misses a row by more than
         # feasibility_tolerance with the exact margins (a few 1e-7 at rare states), 1e-10.
@@ -68,30 +68,25 @@ class _ConeProgram:
             tight.SetOption(self._solver.id(), key, 1e-10)
         self._attempts = (SolverOptions(), tight)
 
-    @property
-    def prog(self):
-        """The MathematicalProgram of the last solve."""
-        return self._prog
-
-    def _solve(self, u_nom, margins_at, play=None):
+    def solve(self, u_nom, margins_at, play=None):
         """Clarabel's answer, checked: (QpResult, margin_at(u)'s second value).
 
         margins_at(u) -> (each row's margin at u (+inf where off), what the caller
         reports with it). play: the rows the program holds (default all); an answer
         that misses another row gives (None, the rows it misses)."""
-        b = np.zeros(self._n)
+        b = np.zeros(self.n)
         b[:self._q] = -2.0 * self._H @ u_nom
         self._cost.UpdateCoefficients(self._Q, b)
         for options in self._attempts:
-            result = self._solver.Solve(self._prog, None, options)
+            result = self._solver.Solve(self.prog, None, options)
             if not result.is_success():
                 if result.get_solution_result() in (SolutionResult.kInfeasibleConstraints,
                                                     SolutionResult.kInfeasibleOrUnbounded):
-                    return self._failed(QpStatus.INFEASIBLE, "Clarabel proved the cone "
-                                        "program infeasible (its certificate)")
-                return self._failed(QpStatus.SOLVER_FAILED,
-                                    f"Clarabel returned {result.get_solution_result().name}")
-            u = np.clip(result.GetSolution(self._z)[:self._q], self._u_min, self._u_max)
+                    return self.failed(QpStatus.INFEASIBLE, "Clarabel proved the cone "
+                                       "program infeasible (its certificate)")
+                return self.failed(QpStatus.SOLVER_FAILED,
+                                   f"Clarabel returned {result.get_solution_result().name}")
+            u = np.clip(result.GetSolution(self.z)[:self._q], self._u_min, self._u_max)
             margins, report = margins_at(u)
             if play is not None and np.any(missed := ~play & (margins < -self._tol)):
                 return None, missed
@@ -101,21 +96,21 @@ class _ConeProgram:
             if residual.min(initial=0.0) >= -self._tol:  # False for NaN too
                 break
         else:
-            return self._failed(QpStatus.SOLVER_FAILED,
-                                f"Clarabel's answer misses a row by {-residual.min():.3g} "
-                                f"(more than {self._tol:g}) with the exact margins")
+            return self.failed(QpStatus.SOLVER_FAILED,
+                               f"Clarabel's answer misses a row by {-residual.min():.3g} "
+                               f"(more than {self._tol:g}) with the exact margins")
         return QpResult(z=u.tolist(), residual=residual.tolist(), status=QpStatus.SOLVED,
                         solver="clarabel", polished=False, reason="", num_controls=self._q,
                         num_barriers=self._nb, active_tolerance=self._active_tol), report
 
-    def _failed(self, status, reason):
+    def failed(self, status, reason):
         return QpResult(z=[0.0] * self._q, residual=[nan] * self._nb, status=status, solver="",
                         polished=False, reason=reason, num_controls=self._q,
                         num_barriers=self._nb, active_tolerance=0.0), np.full(self._report_size,
                                                                               nan)
 
 
-class RobustSocp(_ConeProgram):
+class RobustSocp:
     """The cone program above for a fixed number of rows and cones.
 
     Args:
@@ -131,17 +126,22 @@ class RobustSocp(_ConeProgram):
     def __init__(self, *, num_controls, num_barriers, cone_dims, u_min, u_max,
                  control_weight=None, feasibility_tolerance=1e-7, active_tolerance=1e-6):
         self._dims = [int(d) for d in cone_dims]
-        super().__init__(num_controls=num_controls, num_barriers=num_barriers,
-                         extra=len(self._dims), u_min=u_min, u_max=u_max,
-                         control_weight=control_weight, extra_lower=0.0,
-                         report_size=len(self._dims),
-                         feasibility_tolerance=feasibility_tolerance,
-                         active_tolerance=active_tolerance)
-        nb, n, prog = self._nb, self._n, self._prog
+        self._q, self._nb = int(num_controls), int(num_barriers)
+        self._program = program = _ConeProgram(
+            num_controls=num_controls, num_barriers=num_barriers, extra=len(self._dims),
+            u_min=u_min, u_max=u_max, control_weight=control_weight, extra_lower=0.0,
+            report_size=len(self._dims), feasibility_tolerance=feasibility_tolerance,
+            active_tolerance=active_tolerance)
+        nb, n, prog = self._nb, program.n, program.prog
         self._rows = prog.AddLinearConstraint(np.zeros((max(nb, 1), n)), np.full(max(nb, 1), -inf),
-                                              np.full(max(nb, 1), inf), self._z).evaluator()
+                                              np.full(max(nb, 1), inf), program.z).evaluator()
         self._cones = [prog.AddLorentzConeConstraint(np.zeros((d + 1, n)), np.zeros(d + 1),
-                                                     self._z).evaluator() for d in self._dims]
+                                                     program.z).evaluator() for d in self._dims]
+
+    @property
+    def prog(self):
+        """The MathematicalProgram of the last solve."""
+        return self._program.prog
 
     def solve(self, barrier_a, barrier_c, coef, cones, on=None, u_nominal=None):
         """Solves the program for one step.
@@ -167,8 +167,8 @@ class RobustSocp(_ConeProgram):
         u_nom = np.zeros(q) if u_nominal is None else np.asarray(u_nominal, float).reshape(q)
         data = [a[on], c[on], coef[on], u_nom] + [v for E, e in cones for v in (E, e)]
         if not all(np.isfinite(v).all() for v in data):
-            return self._failed(QpStatus.NON_FINITE, "a row, a cone or the nominal control "
-                                "is not finite")
+            return self._program.failed(QpStatus.NON_FINITE, "a row, a cone or the nominal "
+                                        "control is not finite")
         norm = np.sqrt((a * a).sum(axis=1))
         norm[norm == 0.0] = 1.0
         G = np.hstack([a, -coef]) / norm[:, None]
@@ -188,7 +188,7 @@ class RobustSocp(_ConeProgram):
         def margins_at(u):
             norms = np.array([np.linalg.norm(E @ u + e) for E, e in cones])
             return np.where(on, (a @ u + c - coef @ norms) / norm, inf), norms
-        return self._solve(u_nom, margins_at)
+        return self._program.solve(u_nom, margins_at)
 
     def solve_rows(self, rows, on, u_nominal):
         """`solve` on a RowValues' cone data: (QpResult, each row's u-dependent margin at the
@@ -205,8 +205,8 @@ class _MassSlots(_ConeProgram):
     def __init__(self, slots, **program):
         super().__init__(extra=2 * slots, extra_lower=-inf,
                          report_size=program["num_barriers"], **program)
-        zeros = (np.zeros((3, self._n)), np.zeros(3))
-        self.cones = [self._prog.AddRotatedLorentzConeConstraint(*zeros, self._z).evaluator()
+        zeros = (np.zeros((3, self.n)), np.zeros(3))
+        self.cones = [self.prog.AddRotatedLorentzConeConstraint(*zeros, self.z).evaluator()
                       for _ in range(2 * slots)]  # slot j's Q_1, then its Q_2
         self.y = self._q + np.arange(2 * slots).reshape(slots, 2)  # slot j's (y1, y2)
 
@@ -274,7 +274,7 @@ class MassSocp:
                             u_nom.sum()]).all() and not all(
                 np.isfinite(v).all() for v in (a[on], c[on], k, G[on], g0[on], u_nom)):
             self._last = None
-            return self._slots_for(0)._failed(
+            return self._slots_for(0).failed(
                 QpStatus.NON_FINITE, "a row, the mass's terms or the nominal control is not "
                 "finite")
         norm = np.sqrt((a * a).sum(axis=1))
@@ -312,13 +312,13 @@ class MassSocp:
         while True:
             rows = np.flatnonzero(play)
             slots = self._last = self._slots_for(len(rows))
-            z = np.zeros((len(rows), 4, slots._n))
+            z = np.zeros((len(rows), 4, slots.n))
             z[:, :, :q] = F[rows]
             A, b = lukacs_cones(z, h[rows], slots.y)
-            for cone, A_k, b_k in zip(slots.cones, A.reshape(-1, 3, slots._n),
+            for cone, A_k, b_k in zip(slots.cones, A.reshape(-1, 3, slots.n),
                                       b.reshape(-1, 3), strict=True):
                 cone.UpdateCoefficients(A_k, b_k)
-            result, worst = slots._solve(u_nom, margins_at, play)
+            result, worst = slots.solve(u_nom, margins_at, play)
             if result is not None:
                 break
             play |= worst  # the rows the answer missed
