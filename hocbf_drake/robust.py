@@ -73,6 +73,7 @@ __all__ = [
     "PayloadError",
     "SampledDataError",
     "as_model_errors",
+    "best_robust_row",
     "check_model_error",
     "effort_factor",
     "lukacs_cones",
@@ -662,42 +663,51 @@ def check_model_error(model, hocbfs, model_error, states, *, times=None, paramet
     failures = []
     for index, (x, t, theta) in enumerate(zip(states, times, thetas, strict=True)):
         rows = source(x, float(t), np.asarray(theta, dtype=float), k)
-        a_all, c_all, mu = rows.barrier_a, rows.barrier_c, rows.model_error
-        coef, cones = rows.cones() if rows.layout.cone_dims else (np.zeros((0, 0)), [])
         owner = rows.layout.row_owner  # several rows per HOCBF: a ParameterBox's vertices
-        for i in range(len(c_all)):  # each QP row (cones: one per HOCBF)
+        for i in range(len(rows.barrier_c)):  # each QP row (cones: one per HOCBF)
             h = hocbfs[i if owner is None else owner[i]]
-            a, c = a_all[i], c_all[i]
-            if rows.layout.point_mass:
-                terms, G, g0 = rows.mass()
-                u = _best_over_masses(a, c, terms, G[i], g0[i], u_min, u_max)
-                worst = float(mass_worst_case(terms, G[i] @ u + g0[i])[0][0])
-                best, margin = float(a @ u + c - worst), float(mu[i] + worst)
-            elif not cones:
-                u = np.where(a > 0, u_max, np.where(a < 0, u_min, 0.0))
-                best, margin = float(a @ u + c), float(mu[i])
-            else:
-                prog = MathematicalProgram()
-                u_var = prog.NewContinuousVariables(len(a), "u")
-                t_var = prog.NewContinuousVariables(len(cones), "t")
-                prog.AddBoundingBoxConstraint(u_min, u_max, u_var)
-                for j, (E, e) in enumerate(cones):
-                    prog.AddLorentzConeConstraint(
-                        np.vstack([np.eye(1, len(a) + len(cones), len(a) + j),
-                                   np.hstack([E, np.zeros((len(e), len(cones)))])]),
-                        np.concatenate([[0.0], e]), np.concatenate([u_var, t_var]))
-                prog.AddLinearCost(np.concatenate([-a, coef[i]]), 0.0,
-                                   np.concatenate([u_var, t_var]))
-                result = ClarabelSolver().Solve(prog)
-                u = np.clip(result.GetSolution(u_var), u_min, u_max)
-                margin = float(mu[i] + coef[i] @ [np.linalg.norm(E @ u + e) for E, e in cones])
-                best = float(a @ u + c + mu[i] - margin)
+            a, c = rows.barrier_a[i], rows.barrier_c[i]
+            best, margin = best_robust_row(rows, i, u_min, u_max)
             if best < 0.0:
                 failures.append({"state": index, "x": x.tolist(), "hocbf": h.name,
                                  "best": best, "margin": margin,
                                  "effort": effort_factor(a, c, u_min, u_max),
                                  "vertex": "" if owner is None else source.row_labels[i]})
     return ModelErrorCheck(holds=not failures, failures=failures, states=len(states))
+
+
+def best_robust_row(rows, i, u_min, u_max):
+    """(best, margin): the largest value over u in [u_min, u_max] of QP row i of `rows`
+    (a RowValues) with its whole model-error margin, and that margin at the u attaining it.
+
+    The row is `a . u + c - margin_u(u)` (c with the margin that does not
+    depend on u taken off): linear (maximised at the box's best vertex), a
+    payload's cones (a small cone program, Clarabel) or a point mass's worst
+    mass (`_best_over_masses`).
+    """
+    a, c, mu = rows.barrier_a[i], rows.barrier_c[i], float(rows.model_error[i])
+    if rows.layout.point_mass:
+        k, G, g0 = rows.mass()
+        u = _best_over_masses(a, c, k, G[i], g0[i], u_min, u_max)
+        worst = float(mass_worst_case(k, G[i] @ u + g0[i])[0][0])
+        return float(a @ u + c - worst), mu + worst
+    if not rows.layout.cone_dims:
+        u = np.where(a > 0, u_max, np.where(a < 0, u_min, 0.0))
+        return float(a @ u + c), mu
+    coef, cones = rows.cones()
+    prog = MathematicalProgram()
+    u_var = prog.NewContinuousVariables(len(a), "u")
+    t_var = prog.NewContinuousVariables(len(cones), "t")
+    prog.AddBoundingBoxConstraint(u_min, u_max, u_var)
+    for j, (E, e) in enumerate(cones):
+        prog.AddLorentzConeConstraint(
+            np.vstack([np.eye(1, len(a) + len(cones), len(a) + j),
+                       np.hstack([E, np.zeros((len(e), len(cones)))])]),
+            np.concatenate([[0.0], e]), np.concatenate([u_var, t_var]))
+    prog.AddLinearCost(np.concatenate([-a, coef[i]]), 0.0, np.concatenate([u_var, t_var]))
+    u = np.clip(ClarabelSolver().Solve(prog).GetSolution(u_var), u_min, u_max)
+    extra = float(coef[i] @ [np.linalg.norm(E @ u + e) for E, e in cones])
+    return float(a @ u + c - extra), mu + extra
 
 
 def _best_over_masses(a, c, k, G, g0, u_min, u_max):

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from pydrake.multibody.tree import RotationalInertia, SpatialInertia
 from pydrake.solvers import ClarabelSolver, MathematicalProgram
+from pydrake.systems.analysis import Simulator
 
 from hocbf_drake import MultibodyModel
 from hocbf_drake.multibody.arms import iiwa14_control_plant
@@ -262,3 +263,39 @@ def test_the_two_cones_hold_exactly_where_the_cubic_is_nonnegative_on_0_1():
         assert feasible == (least > 0.0)
         seen[feasible] += 1
     assert seen[True] >= 5 and seen[False] >= 5
+
+
+@pytest.mark.parametrize("payload, program", [
+    (PayloadError(LINK7, mass_max=400.0, com_lower=CENTRE, com_upper=CENTRE), MassSocp),
+    (PayloadError(LINK7, mass_max=400.0, com_lower=CENTRE - 0.05, com_upper=CENTRE + 0.05),
+     RobustSocp),
+])
+def test_a_payload_too_heavy_at_the_initial_state_is_refused_naming_the_row(payload, program):
+    """400 kg at rest: no torque in the effort limits keeps the hand above the table for the
+    worst payload. The refusal names each row the check finds (the table's, and with the
+    certified cones the velocity limit's too), with its best value over the control bound
+    (the check's, to 1e-9), and no other, under either policy."""
+    mb = MultibodyModel(plant=iiwa14_control_plant())
+    hocbfs = arm_barriers(mb)
+    x = np.concatenate([[0.0, 1.1, 0.0, -1.2, 0.0, 1.2, 0.0], np.zeros(7)])
+    failures = check_model_error(mb.model, hocbfs, payload, [x]).failures
+    assert "table" in [f["hocbf"] for f in failures]
+    for policy in ("stop", "hold"):
+        controller = HocbfClfController(model=mb.model, hocbfs=hocbfs, dt=0.005,
+                                        use_nominal_control=True, model_error=payload,
+                                        infeasibility_policy=policy)
+        assert type(controller.socp) is program
+        context = controller.CreateDefaultContext()
+        controller.get_state_input_port().FixValue(context, x)
+        controller.get_nominal_control_input_port().FixValue(context, np.zeros(7))
+        with pytest.raises(ValueError, match="model_error bound makes the QP infeasible at the "
+                           "initial state") as info:
+            Simulator(controller, context).Initialize()
+        text = str(info.value)
+        named = {h.name for h in hocbfs if f"the HOCBF {h.name!r} row cannot keep its "
+                 "model-error margin with any control in the bound" in text}
+        assert named == {f["hocbf"] for f in failures}
+        for failure in failures:
+            said = text.split(f"the HOCBF {failure['hocbf']!r} row cannot")[1]
+            best = float(said.split("its best value is ")[1].split(",")[0])
+            assert best == pytest.approx(failure["best"], abs=1e-9) and best < 0.0

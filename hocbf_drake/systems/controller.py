@@ -15,7 +15,7 @@ from hocbf_drake.clf import CLF
 from hocbf_drake.intersample import IntersampleMargin
 from hocbf_drake.model import ControlAffineModel, ModelBase
 from hocbf_drake.qp import HocbfClfQp, QpResult, QpSolver, QpStatus, all_finite
-from hocbf_drake.robust import as_model_errors, effort_factor
+from hocbf_drake.robust import as_model_errors, best_robust_row, effort_factor
 from hocbf_drake.rows import RowSource
 from hocbf_drake.socp import MassSocp, RobustSocp
 from hocbf_drake.systems.contexts import own_context
@@ -643,7 +643,8 @@ class HocbfClfController(LeafSystem):
             raise self._error(t, x, theta, status, rows.barrier_a, rows.barrier_c, on,
                               mu=mu, flags=rows.enabled, reason=result.reason,
                               robust=robust_rows, nominal=None if self._row_owner is None
-                              else rows.nominal)
+                              else rows.nominal,
+                              payload=rows if self._socp is not None else None)
         layout = self.layout
         diag = np.zeros(layout.size)
         diag[layout.time] = t
@@ -724,25 +725,26 @@ class HocbfClfController(LeafSystem):
                 "u is)")
 
     def _error(self, t, x, theta, status, A, c, on, mu=None, flags=None, reason="",
-               robust=(), nominal=None):
+               robust=(), nominal=None, payload=None):
         """The InfeasibleQpError of a failed QP; its sentences are worked out when read.
 
         A, c, robust: per QP row; on: the HOCBFs (indices) not switched off;
         mu: the inter-sample margins (per HOCBF: one row each); nominal: (a,
-        c) of each HOCBF's nominal row where rows stand for box vertices.
+        c) of each HOCBF's nominal row where rows stand for box vertices;
+        payload: the RowValues of a cone program (a payload's margin grows with u).
         """
         x, theta = np.array(x, dtype=float), np.array(theta, dtype=float)
         problem = self._qp.problem()  # copies: the QP object moves on with the next run
 
         def conflicts():
             return self._conflicts(t, x, theta, status, A, c, on, mu, flags, reason, robust,
-                                   nominal, problem)
+                                   nominal, problem, payload)
 
         return InfeasibleQpError(f"HOCBF-CLF QP {status.name} at t={t!r}, state x={x.tolist()}",
                                  time=t, state=x.copy(), status=status, conflicts=conflicts)
 
     def _conflicts(self, t, x, theta, status, A, c, on, mu, flags, reason, robust, nominal,
-                   problem):
+                   problem, payload=None):
         """The sentences naming what conflicts in a failed QP (`problem`: its data)."""
         conflicts = []
         on_rows = [r for r, i in enumerate(self._owner) if i in on]
@@ -776,7 +778,16 @@ class HocbfClfController(LeafSystem):
             margins = self._qp.margins_within_bounds(A, c if mu is None else c - mu)
             if status == QpStatus.INFEASIBLE:
                 for r in on_rows:
-                    if margins[r] < 0:
+                    if payload is not None:  # a payload's margin grows with u: each row alone
+                        best, margin = best_robust_row(payload, r, self._model.u_min,
+                                                       self._model.u_max)
+                        if best < 0:
+                            conflicts.append(
+                                f"{self._row_name(r)} cannot keep its model-error margin with "
+                                f"any control in the bound [{self._model.u_min.tolist()}, "
+                                f"{self._model.u_max.tolist()}]: its best value is {best!r}, "
+                                f"with a margin of {margin:.6g} at that control")
+                    elif margins[r] < 0:
                         i = self._owner[r]
                         conflicts.append(
                             f"{self._row_name(r)} {A[r].tolist()} . u + {float(c[r])!r}"
@@ -786,7 +797,7 @@ class HocbfClfController(LeafSystem):
                                 self._rows.row_labels[r] if nominal is not None else "",
                                 None if nominal is None else (nominal[0][i], nominal[1][i])))
                 if not conflicts:
-                    proof = self._qp.infeasibility_proof(problem)
+                    proof = None if payload is not None else self._qp.infeasibility_proof(problem)
                     conflicts.append(
                         self._proof_sentence(*proof, problem) if proof is not None else
                         f"{reason or 'a solver proved the rows infeasible'} (its "
