@@ -429,13 +429,8 @@ def payload_cones(state, error, frame, w, torque=None):
         (coef, const, cones): per row the coefficients (of t1, t2) and the
         constant of its margin `coef . t + const`; cones [(E1, e1), (E2, e2)].
     """
-    plant, context = state.model.plant, state.context()
-    world = plant.world_frame()
-    ix = state.model._velocities
-    J = plant.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV, frame,
-                                          error.center, world, world)[:, ix]
-    bias = plant.CalcBiasSpatialAcceleration(context, JacobianWrtVariable.kV, frame,
-                                             error.center, world, world)
+    plant = state.model.plant
+    J, bias = _point_kinematics(state, frame, error.center)
     J_r, J_c = J[:3], J[3:]
     # |L^-1 X^T| and its least singular value from X M^-1 X^T; |L^-1 w_i|^2 = w_i M^-1 w_i
     Minv_J = state.solve_mass(J.T)
@@ -461,6 +456,17 @@ def payload_cones(state, error, frame, w, torque=None):
         const = const + k * torque_reach(Minv_J[:, 3:].T, *torque) + c2 * torque_reach(
             Minv_J[:, :3].T, *torque)
     return np.column_stack([k, c2]), const, [(E1, e1), (E2, e2)]
+
+
+def _point_kinematics(state, frame, point):
+    """(J, bias) of a point fixed in a frame at a PlantState: its spatial velocity Jacobian
+    (6 x nv, angular rows first) and bias acceleration (a SpatialAcceleration), in world."""
+    plant, context = state.model.plant, state.context()
+    world = plant.world_frame()
+    J = plant.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV, frame, point,
+                                          world, world)[:, state.model._velocities]
+    return J, plant.CalcBiasSpatialAcceleration(context, JacobianWrtVariable.kV, frame, point,
+                                                world, world)
 
 
 def torque_reach(X, center, box, ball):
@@ -492,19 +498,15 @@ def payload_mass_terms(state, error, frame, w):
         (k, G, g0): k (3), G (rows x 3 x q) and g0 (rows x 3) with g_i(u) =
         G_i u + g0_i.
     """
-    plant, context = state.model.plant, state.context()
-    world = plant.world_frame()
-    ix = state.model._velocities
-    J_c = plant.CalcJacobianTranslationalVelocity(context, JacobianWrtVariable.kV, frame,
-                                                  error.center, world, world)[:, ix]
-    bias = plant.CalcBiasTranslationalAcceleration(context, JacobianWrtVariable.kV, frame,
-                                                   error.center, world, world).reshape(3)
+    plant = state.model.plant
+    J, bias = _point_kinematics(state, frame, error.center)
+    J_c = J[3:]
     lam, V = np.linalg.eigh(J_c @ state.solve_mass(J_c.T))
     m = float(error.mass_max)
     gravity = plant.gravity_field().gravity_vector()
     beta = m * (V.T @ (J_c @ state.solve_mass(w.T))).T  # rows x 3
     G = beta[:, :, None] * (V.T @ (J_c @ state.Minv_B))[None]
-    g0 = beta * (V.T @ (J_c @ state.vdot_drift + bias - gravity))[None]
+    g0 = beta * (V.T @ (J_c @ state.vdot_drift + bias.translational() - gravity))[None]
     return m * np.maximum(lam, 0.0), G, g0
 
 

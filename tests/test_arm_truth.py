@@ -98,3 +98,28 @@ def test_under_velocity_noise_the_estimators_bound_is_many_times_its_true_error(
     bound, error = medians["noisy"]
     assert (bound > 5.0 * error).all(), (bound, error)
     assert (3.0 * medians["clean"][0] < bound).all(), medians
+
+
+def test_the_estimate_from_the_positions_holds_on_one_clock_and_fails_on_two():
+    """The observer's momentum from the positions, under +-0.01 rad/s of velocity noise and an
+    unknown 2 kg payload: with the plant's step and the filter's period binary (2^-10 s, 5
+    2^-10 s: the campaign's) its bound holds at every plant step, and its bound is under 3/4
+    of the velocity-based observer's (median, joints 1-4; measured 0.52 to 0.64, at twice
+    the rate bound); with 1 ms and 5 ms the two
+    clocks drift apart by an ulp (from t = 1 s here a sample sees the state a plant step
+    late at every other period) and the bound fails."""
+    base = dataclasses.replace(SHORT, filter="estimator", payload_mass=2.0,
+                               payload_mass_max=3.0, velocity_noise=0.01, noise_seed=3,
+                               duration=1.2, observer_momentum="positions", observer_rate=6.0)
+    exact = dataclasses.replace(base, time_step=2.0**-10, dt=5 * 2.0**-10)
+    result, parts, _ = run(exact, nominal_margins=False)
+    check = estimate_check(result, parts)
+    assert check["estimate_bound_failures"] == 0 and check["estimate_bound_slack"] > 0.0
+    bound = np.median(estimate_steps(result, parts)[3], axis=0)[:4]
+    velocity = dataclasses.replace(exact, observer_momentum="velocity", observer_rate=3.0)
+    result, parts, _ = run(velocity, nominal_margins=False)
+    assert (bound < 0.75 * np.median(estimate_steps(result, parts)[3], axis=0)[:4]).all()
+    result, parts, _ = run(base, nominal_margins=False)
+    check = estimate_check(result, parts)
+    assert check["estimate_bound_failures"] > 10 and check["estimate_bound_slack"] < -1.0
+

@@ -375,7 +375,7 @@ def test_the_robust_campaign_runs_through_the_api_with_the_examples_numbers(tmp_
             assert cell[name]["bound_failed"] == expected["estimate_bound_failures"] == 0
         else:
             assert "estimate_bound_failures" not in record[name]
-    assert record["nominal"]["qps"] == 100  # 0.5 s at dt = 5 ms
+    assert record["nominal"]["qps"] == 102  # 0.5 s at dt = 5 / 1024 s: t = 0, ..., 101 dt
     assert any(line.startswith("the estimator's stated bound") and "failed in 0 of 1 runs"
                in line for line in robust.report(done.summary))
     assert {p.name for p in done.files} == {"robust.jsonl", "robust.csv", "robust_summary.json",

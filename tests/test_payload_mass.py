@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 from pydrake.multibody.tree import RotationalInertia, SpatialInertia
 from pydrake.solvers import ClarabelSolver, MathematicalProgram
-from pydrake.systems.analysis import Simulator
 
 from hocbf_drake import MultibodyModel
 from hocbf_drake.multibody.arms import iiwa14_control_plant
@@ -28,11 +27,14 @@ from hocbf_drake.robust import (
 from hocbf_drake.socp import MassSocp, RobustSocp
 from hocbf_drake.systems.controller import HocbfClfController
 from tests.test_robust_arm import (
+    AT_REST,
     LINK7,
     _at,
     accelerations,
     arm_barriers,
+    assert_a_nan_state_is_held,
     payload_plant,
+    refusal_at,
     row_gradients,
     rows_with,
     states,
@@ -168,12 +170,7 @@ def test_the_filter_keeps_every_row_for_every_mass_and_binds_where_it_must():
             assert diagnostics.solver == "active_set"
             passed += 1
     assert tight >= 3 and passed >= 1  # measured: 6 active rows, 6 passed through
-    x = states(model_plant, 1, seed=25)[0]
-    x[3] = np.nan
-    controller.get_state_input_port().FixValue(context, x)
-    diagnostics = controller.layout.unpack(
-        controller.EvalUniquePeriodicDiscreteUpdate(context).get_vector(1).value())
-    assert diagnostics.status == 3 and diagnostics.held  # NON_FINITE, held
+    assert_a_nan_state_is_held(controller, context, states(model_plant, 1, seed=25)[0])
 
 
 def test_the_check_finds_the_best_control_for_the_worst_mass():
@@ -277,7 +274,7 @@ def test_a_payload_too_heavy_at_the_initial_state_is_refused_naming_the_row(payl
     (the check's, to 1e-9), and no other, under either policy."""
     mb = MultibodyModel(plant=iiwa14_control_plant())
     hocbfs = arm_barriers(mb)
-    x = np.concatenate([[0.0, 1.1, 0.0, -1.2, 0.0, 1.2, 0.0], np.zeros(7)])
+    x = AT_REST
     failures = check_model_error(mb.model, hocbfs, payload, [x]).failures
     assert "table" in [f["hocbf"] for f in failures]
     for policy in ("stop", "hold"):
@@ -285,13 +282,7 @@ def test_a_payload_too_heavy_at_the_initial_state_is_refused_naming_the_row(payl
                                         use_nominal_control=True, model_error=payload,
                                         infeasibility_policy=policy)
         assert type(controller.socp) is program
-        context = controller.CreateDefaultContext()
-        controller.get_state_input_port().FixValue(context, x)
-        controller.get_nominal_control_input_port().FixValue(context, np.zeros(7))
-        with pytest.raises(ValueError, match="model_error bound makes the QP infeasible at the "
-                           "initial state") as info:
-            Simulator(controller, context).Initialize()
-        text = str(info.value)
+        text = refusal_at(controller, x)
         named = {h.name for h in hocbfs if f"the HOCBF {h.name!r} row cannot keep its "
                  "model-error margin with any control in the bound" in text}
         assert named == {f["hocbf"] for f in failures}

@@ -495,21 +495,28 @@ def test_statements_the_model_cannot_take_are_refused_by_name(case):
         filter_of(errors)
 
 
+AT_REST = np.concatenate([[0.0, 1.1, 0.0, -1.2, 0.0, 1.2, 0.0], np.zeros(7)])
+
+
+def refusal_at(controller, x):
+    """The ValueError's text when the controller, started at x under a zero nominal control,
+    refuses its model-error bound at the initial state."""
+    context = controller.CreateDefaultContext()
+    controller.get_state_input_port().FixValue(context, x)
+    controller.get_nominal_control_input_port().FixValue(context, np.zeros(7))
+    with pytest.raises(ValueError, match="model_error bound makes the QP infeasible at the "
+                       "initial state") as info:
+        Simulator(controller, context).Initialize()
+    return str(info.value)
+
+
 def test_a_bound_too_large_at_the_initial_state_is_refused_naming_the_row_and_effort():
     """A torque error of 300 N m on every joint: the hand cannot be kept off the table at x0
     whatever the control; the error names the row, its margin and the effort it would need,
     under either policy."""
     for policy in ("stop", "hold"):
-        controller = filter_of([AdditiveError(300.0, on="torque")],
-                               infeasibility_policy=policy)
-        context = controller.CreateDefaultContext()
-        x = np.concatenate([[0.0, 1.1, 0.0, -1.2, 0.0, 1.2, 0.0], np.zeros(7)])
-        controller.get_state_input_port().FixValue(context, x)
-        controller.get_nominal_control_input_port().FixValue(context, np.zeros(7))
-        with pytest.raises(ValueError, match="model_error bound makes the QP infeasible at the "
-                           "initial state") as info:
-            Simulator(controller, context).Initialize()
-        text = str(info.value)
+        text = refusal_at(filter_of([AdditiveError(300.0, on="torque")],
+                                    infeasibility_policy=policy), AT_REST)
         assert "too large for the control bound" in text and "margin of" in text
         assert "the control bound x" in text
 
@@ -597,7 +604,12 @@ def test_the_cone_program_answer_keeps_every_row_with_the_exact_norms_and_report
                 np.linalg.norm(E @ u_nom + e) for E, e in cones] > 1e-3):
             np.testing.assert_allclose(u, u_nom, atol=1e-5)  # safe: passed through
     assert moved  # some nominal control was unsafe for some payload of the set
-    x = states(plant, 1, seed=15)[0]
+    assert_a_nan_state_is_held(controller, context, states(plant, 1, seed=15)[0])
+
+
+def assert_a_nan_state_is_held(controller, context, x):
+    """x with a NaN position: the controller's QP is NON_FINITE and the control held."""
+    x = np.array(x, dtype=float)
     x[3] = np.nan
     controller.get_state_input_port().FixValue(context, x)
     diagnostics = controller.layout.unpack(

@@ -148,6 +148,10 @@ class ArmConfig:
             default 0 covers the drift of q at the speed of the sample and the
             measurement noise; the change of v within a period (the
             zero-order hold's dip, measured -4e-4 m here) is left to `margin`.
+        observer_momentum: the MomentumObserver's `momentum_from`
+            ("velocity" or "positions": the latter needs time_step and dt
+            on one clock, binary fractions such as 2^-10 and 5 2^-10 s; see
+            scenarios.robust_campaign).
         observer_gain, observer_rate: the MomentumObserver's largest K_O
             (1/s; per joint it takes the gain that makes its bound least
             under the velocity noise, `bound_optimal_gains`, if smaller) and
@@ -190,6 +194,7 @@ class ArmConfig:
     damping_bound: float = 1.0
     acceleration_bound: float | None = 0.0
     sampled_data: bool = True
+    observer_momentum: str = "velocity"
     observer_gain: float = 50.0
     observer_rate: float = 3.0
 
@@ -298,11 +303,14 @@ def _observer(config, mb):
     initial = config.payload_mass_max * 9.81 * reach  # |tau| of the heaviest payload at rest
     rate = config.observer_rate * initial
     M = plant.CalcMassMatrix(context)  # at rest at the first waypoint
+    # from the positions (exact here) the velocity noise does not enter the estimate
+    noise = {} if config.observer_momentum == "positions" else dict(
+        velocity_noise_bound=config.velocity_noise)
     gains = np.minimum(config.observer_gain, bound_optimal_gains(
-        M, period=config.dt, rate_bound=rate, velocity_noise_bound=config.velocity_noise))
+        M, period=config.dt, rate_bound=rate, **noise))
     return MomentumObserver(model=mb.model, period=config.dt, gain=gains, rate_bound=rate,
-                            initial_bound=initial, velocity_noise_bound=config.velocity_noise,
-                            quadrature_bound=1e-2)
+                            initial_bound=initial, quadrature_bound=1e-2,
+                            momentum_from=config.observer_momentum, **noise)
 
 
 def _add_point_mass(plant, instance, name, mass, position):
@@ -490,7 +498,7 @@ def torque_error(result, parts):
     context, forces = plant.CreateDefaultContext(), MultibodyForces(plant)
     h = config.time_step
     first = 2 + round(config.delay_steps * config.dt / h)
-    grid = np.arange(first, round(float(result.t_fine[-1]) / h) + 1) * h
+    grid = np.arange(first, int(np.floor(float(result.t_fine[-1]) / h + 1e-6)) + 1) * h
     x = result.x_fine[np.searchsorted(result.t_fine, grid - 1e-9)]  # before the step's update
     k = np.searchsorted(result.t, grid[:-1] - 1e-9, side="right") - 1 - config.delay_steps
     u = np.where((k >= 0)[:, None], result.u[np.maximum(k, 0)], 0.0)

@@ -16,8 +16,18 @@ nominal rows (the model with the known payload and the nominal damping),
 robust rows stating the setting's bounds (the unknown payload up to its
 width in that ball, damping off by up to 100 %, the delay by prediction,
 the noise's margin), and the MomentumObserver's estimate instead of the
-payload and damping bounds. Every number of a record is computed from the
-run; `summarize` groups them by setting and filter.
+payload and damping bounds: its momentum from the positions (no velocity
+noise in it; the positions are exact here), its rate bound 6 E_0 per second.
+Every number of a record is computed from the run; `summarize` groups them
+by setting and filter.
+
+The plant steps `TIME_STEP` = 2^-10 s and the filter samples every `DT` = 5
+TIME_STEP (binary fractions): with 1 ms and 5 ms the two event clocks drift
+apart by an ulp, and a sample sees the state after the plant's step at that
+instant at some periods and before it at others. The momentum from the
+velocity barely notices (p moves by pdot h); the momentum from the
+positions does (q by v h, divided by Delta twice: tens of N m), so the
+campaign's clocks agree exactly, as a robot's timestamped samples would.
 """
 
 import itertools
@@ -38,6 +48,8 @@ PAYLOADS = ((0.0, 4.0), (4.0, 4.0), (8.0, 3.0), (11.0, 3.0))  # (known, unknown 
 #: :meta hide-value:
 SETTINGS = tuple(itertools.product(PAYLOADS, (0, 1), (0.0, 0.01)))  # payload, delay, noise
 COM_CENTER, COM_RADIUS = (0.0, 0.0, 0.15), 0.1
+TIME_STEP, DT = 2.0**-10, 5 * 2.0**-10  # the plant's step, the filter's period (s)
+OBSERVER_MOMENTUM, OBSERVER_RATE = "positions", 6.0  # the estimator filter's observer
 
 
 @dataclass(frozen=True)
@@ -62,6 +74,8 @@ class RobustCase:
     def config(self, filter_, duration=SWEEP["duration"]):
         """The ArmConfig of this case for one filter."""
         return ArmConfig(**{**SWEEP, "duration": duration}, filter=filter_,
+                         time_step=TIME_STEP, dt=DT, observer_momentum=OBSERVER_MOMENTUM,
+                         observer_rate=OBSERVER_RATE,
                          payload_known=self.known, payload_mass=self.payload_mass,
                          payload_com=self.payload_com, payload_com_center=COM_CENTER,
                          payload_com_radius=COM_RADIUS, payload_mass_max=self.width,

@@ -37,6 +37,24 @@ K_O may differ per joint (the diagonal gain of De Luca and Mattone): every
 line above is per joint. With noise the steady bound
 `rho Delta (1 - alpha) / alpha + 2 alpha |M| dv / Delta + ...` is least at
 `alpha = Delta sqrt(rho / (2 |M| dv))` (`bound_optimal_gains`).
+
+`momentum_from="positions"` takes no velocity into the momentum: the
+period's mean momentum is `pbar_k = (M_{k-1} + M_k) (q_k - q_{k-1}) / (2
+Delta)` (the trapezoid rule for the integral of M(q) dq over the period),
+and the difference of two of them is the mean of pdot over [t_{k-2}, t_k]
+with triangle weights about t_{k-1}::
+
+    tau_hat_k = (pbar_k - pbar_{k-1}) / Delta - B (u_{k-2} + u_{k-1}) / 2 - g_{k-1},
+
+the mean of tau_ext with the same weights, Delta on average from t_k (so
+`rho Delta + eps` in place of `rho Delta / 2 + eps` above). An encoder's
+error `|dq_j| <= dq` puts `M (n_k - 2 n_{k-1} + n_{k-2}) / Delta^2` into
+tau_hat; filtered, those second differences telescope to first ones, within
+`4 |M| dq`: so `alpha 4 |M| dq / Delta^2` in place of the velocity noise's
+term (g_{k-1} still reads v: its error is the quadrature bound's). Where
+positions are measured far better than velocities (an encoder against a
+differentiated or filtered velocity), the bound is that much smaller. The
+first update only records pbar_1 (E grows by rho Delta).
 """
 
 from typing import Any
@@ -78,9 +96,13 @@ class MomentumObserver(LeafSystem):
             (one value or nv).
         initial_bound: E_0, the largest `|tau_ext|` at t = 0 per joint (N m).
         velocity_noise_bound: dv, the largest error of the measured v per
-            joint (rad/s), >= 0.
+            joint (rad/s), >= 0 (with momentum_from="velocity").
         quadrature_bound: eps, the trapezoid rule's error of the mean of the
             rest over a period per joint (N m), >= 0.
+        momentum_from: "velocity" (p = M v, the measured v) or "positions"
+            (the period's mean momentum from the measured q; see the module).
+        position_noise_bound: dq, the largest error of the measured q per
+            joint (rad), >= 0 (with momentum_from="positions").
 
     Raises:
         ValueError: a bad period, gain or bound; a model whose qdot != v.
@@ -88,8 +110,12 @@ class MomentumObserver(LeafSystem):
 
     def __init__(self, *, model: Any, period: float, gain: float | Vector, rate_bound: Vector,
                  initial_bound: Vector, velocity_noise_bound: float = 0.0,
-                 quadrature_bound: float = 0.0):
+                 quadrature_bound: float = 0.0, momentum_from: str = "velocity",
+                 position_noise_bound: float = 0.0):
         super().__init__()
+        if momentum_from not in ("velocity", "positions"):
+            raise ValueError(f"momentum_from={momentum_from!r} must be 'velocity' or "
+                             "'positions'")
         nv = model.num_velocities
         if not hasattr(model, "plant"):
             raise ValueError(f"model={model!r} must be a numeric MultibodyModel's model "
@@ -110,11 +136,13 @@ class MomentumObserver(LeafSystem):
                              "values, > 0 (inf: the one-period estimate, alpha = 1)")
         self._model, self._dt = model, float(period)
         self._alpha = 1.0 - np.exp(-gains * self._dt)
-        self._rho, self._E0, self._dv, self._eps = (
+        self._rho, self._E0, self._dv, self._eps, self._dq = (
             _per_joint(value, label, nv) for value, label in (
                 (rate_bound, "rate_bound"), (initial_bound, "initial_bound"),
                 (velocity_noise_bound, "velocity_noise_bound"),
-                (quadrature_bound, "quadrature_bound")))
+                (quadrature_bound, "quadrature_bound"),
+                (position_noise_bound, "position_noise_bound")))
+        self._positions = momentum_from == "positions"
         plant = model.plant
         self._forces = MultibodyForces(plant)
         self._autodiff = plant.ToAutoDiffXd()
@@ -123,8 +151,10 @@ class MomentumObserver(LeafSystem):
         self._nv = nv
         self._state_port = self.DeclareVectorInputPort("state", model.num_states)
         self._control_port = self.DeclareVectorInputPort("applied_control", model.num_controls)
-        # memory: p_{k-1}, g_{k-1}, |e_k| bound; output: (r_k, E_k)
-        self._memory = self.DeclareDiscreteState(3 * nv)
+        # memory: p_{k-1}, g_{k-1}, |e_k| bound, and with positions q_{k-1}, M_{k-1} and
+        # u_{k-2} (p is then pbar_{k-1}, NaN before the first); output: (r_k, E_k)
+        self._memory = self.DeclareDiscreteState(
+            3 * nv + (nv + nv * nv + model.num_controls if self._positions else 0))
         self._estimate = self.DeclareDiscreteState(BasicVector(np.concatenate(
             [np.zeros(nv), self._E0 + self._rho * self._dt])))
         self._estimate_port = self.DeclareStateOutputPort("estimate", self._estimate)
@@ -171,12 +201,19 @@ class MomentumObserver(LeafSystem):
         return gradient if gradient.size else np.zeros(self._nv)
 
     def _start(self, context, discrete_state):
-        p, g, _, _ = self.momentum_terms(self._state_port.Eval(context))
-        discrete_state.set_value(self._memory, np.concatenate([p, g, self._E0]))
+        x = self._state_port.Eval(context)
+        p, g, M, _ = self.momentum_terms(x)
+        memory = [p, g, self._E0]
+        if self._positions:  # no pbar yet; u_{-1} unused (the second update needs u_0)
+            memory = [np.full(self._nv, np.nan), g, self._E0, x[:self._model.num_positions],
+                      M.ravel(), np.zeros(self._model.num_controls)]
+        discrete_state.set_value(self._memory, np.concatenate(memory))
         discrete_state.set_value(self._estimate, np.concatenate(
             [np.zeros(self._nv), self._E0 + self._rho * self._dt]))
 
     def _update(self, context, discrete_state):
+        if self._positions:
+            return self._update_from_positions(context, discrete_state)
         nv, dt, alpha = self._nv, self._dt, self._alpha
         memory = context.get_discrete_state(self._memory).value()
         r = context.get_discrete_state(self._estimate).value()[:nv]
@@ -192,6 +229,31 @@ class MomentumObserver(LeafSystem):
         discrete_state.set_value(self._estimate, np.concatenate(
             [r, e + self._rho * dt + noise]))
 
+    def _update_from_positions(self, context, discrete_state):
+        """The update with momentum_from="positions" (see the module)."""
+        nv, nq, dt, alpha = self._nv, self._model.num_positions, self._dt, self._alpha
+        memory = context.get_discrete_state(self._memory).value()
+        r = context.get_discrete_state(self._estimate).value()[:nv]
+        pbar_prev, g_prev, e_prev = memory[:nv], memory[nv:2 * nv], memory[2 * nv:3 * nv]
+        q_prev = memory[3 * nv:3 * nv + nq]
+        M_prev = memory[3 * nv + nq:3 * nv + nq + nv * nv].reshape(nv, nv)
+        u_before = memory[3 * nv + nq + nv * nv:]
+        x = self._state_port.Eval(context)
+        _, g, M, B = self.momentum_terms(x)
+        u = self._control_port.Eval(context)
+        pbar = 0.5 * (M_prev + M) @ (x[:nq] - q_prev) / dt  # the period's mean momentum
+        if np.isnan(pbar_prev).any():  # the first period: pbar_0 unknown, no estimate yet
+            e = e_prev + self._rho * dt
+        else:
+            tau_hat = (pbar - pbar_prev) / dt - 0.5 * B @ (u_before + u) - g_prev
+            r = r + alpha * (tau_hat - r)
+            e = (1.0 - alpha) * (e_prev + self._rho * dt) + alpha * (self._rho * dt + self._eps)
+        noise = alpha * 4.0 * np.abs(M) @ self._dq / dt**2
+        discrete_state.set_value(self._memory, np.concatenate(
+            [pbar, g, e, x[:nq], M.ravel(), u]))
+        discrete_state.set_value(self._estimate, np.concatenate(
+            [r, e + self._rho * dt + noise]))
+
 
 def _per_joint(value, label, size):
     v = np.asarray(value, dtype=float).reshape(-1)
@@ -204,19 +266,23 @@ def _per_joint(value, label, size):
 
 
 def bound_optimal_gains(M: np.ndarray, *, period: float, rate_bound: Vector,
-                        velocity_noise_bound: Vector) -> np.ndarray:
+                        velocity_noise_bound: float | Vector = 0.0,
+                        position_noise_bound: float | Vector = 0.0) -> np.ndarray:
     """The K_O per joint that makes MomentumObserver's steady bound least at mass matrix M.
 
-    The steady bound of joint j, `rho Delta (1 - alpha) / alpha + 2 alpha |M|_j dv / Delta`
-    plus terms free of alpha, is least at `alpha = Delta sqrt(rho / (2 |M|_j dv))`; so K_O =
-    -ln(1 - alpha) / Delta (inf where alpha >= 1: no noise, or a noise too small to matter,
-    where the one-period estimate is best). `|M|_j` is row j's sum of `|M_ij|`.
+    The steady bound of joint j, `rho Delta (1 - alpha) / alpha + alpha c_j` plus terms
+    free of alpha, with `c_j = 2 |M|_j dv / Delta` (momentum from the velocity) or `4 |M|_j
+    dq / Delta^2` (from the positions), is least at `alpha = sqrt(rho Delta / c_j)`; so K_O
+    = -ln(1 - alpha) / Delta (inf where alpha >= 1: no noise, or a noise too small to
+    matter, where the one-period estimate is best). `|M|_j` is row j's sum of `|M_ij|`.
 
     Args:
         M: the model's mass matrix at the state the gains are for (nv x nv).
         period: Delta (s), > 0.
         rate_bound: rho (N m/s) per joint or one value, >= 0.
         velocity_noise_bound: dv (rad/s) per joint or one value, >= 0.
+        position_noise_bound: dq (rad) per joint or one value, >= 0 (the observer's
+            momentum from the positions; give one of the two).
     """
     M = np.asarray(M, dtype=float)
     nv = M.shape[0]
@@ -225,8 +291,10 @@ def bound_optimal_gains(M: np.ndarray, *, period: float, rate_bound: Vector,
     if not (np.isfinite(period) and period > 0):
         raise ValueError(f"period={period!r} must be finite and > 0")
     rho = _per_joint(rate_bound, "rate_bound", nv)
-    noise = 2.0 * np.abs(M).sum(axis=1) * _per_joint(velocity_noise_bound,
-                                                      "velocity_noise_bound", nv)
+    rows = np.abs(M).sum(axis=1)
+    noise = (2.0 * rows * _per_joint(velocity_noise_bound, "velocity_noise_bound", nv) / period
+             + 4.0 * rows * _per_joint(position_noise_bound, "position_noise_bound", nv)
+             / period**2)
     with np.errstate(divide="ignore", invalid="ignore"):
-        alpha = np.where(noise > 0, period * np.sqrt(rho / noise), np.inf)
+        alpha = np.where(noise > 0, np.sqrt(rho * period / noise), np.inf)
     return np.where(alpha < 1.0, -np.log1p(-np.minimum(alpha, 1.0 - 1e-16)) / period, np.inf)
