@@ -489,16 +489,19 @@ def torque_error(result, parts):
     step over time_step, u what the arm applied over it (the filter's control
     of the previous QP at a QP time: Drake's simultaneous discrete updates;
     `delay_steps` more with a delay). Left out: the first two steps (the log's
-    start) and with a delay the first `delay_steps` periods (the hold then
-    carries the filter's initial output). Includes contact, which no bound
-    covers.
+    start), with a delay the first `delay_steps` periods (the hold then
+    carries the filter's initial output), and the steps after the last
+    logged QP's hold (a QP the loggers did not record before the run's end).
+    Includes contact, which no bound covers.
     """
     config, mb = parts["config"], parts["model"]
     plant = mb.plant
     context, forces = plant.CreateDefaultContext(), MultibodyForces(plant)
     h = config.time_step
     first = 2 + round(config.delay_steps * config.dt / h)
-    grid = np.arange(first, int(np.floor(float(result.t_fine[-1]) / h + 1e-6)) + 1) * h
+    # the steps up to the last logged QP's next one (after it the control's QP is not logged)
+    end = min(float(result.t_fine[-1]), float(result.t[-1]) + config.dt + h)
+    grid = np.arange(first, int(np.floor(end / h + 1e-6)) + 1) * h
     x = result.x_fine[np.searchsorted(result.t_fine, grid - 1e-9)]  # before the step's update
     k = np.searchsorted(result.t, grid[:-1] - 1e-9, side="right") - 1 - config.delay_steps
     u = np.where((k >= 0)[:, None], result.u[np.maximum(k, 0)], 0.0)
