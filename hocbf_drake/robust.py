@@ -77,6 +77,7 @@ __all__ = [
     "check_model_error",
     "effort_factor",
     "lukacs_cones",
+    "mass_cubics",
     "mass_polynomials",
     "mass_worst_case",
     "payload_cones",
@@ -523,6 +524,14 @@ def mass_polynomials(k, G, g0):
     return D, np.matmul(S.T, G), g0 @ S
 
 
+def mass_cubics(a, c, k, G, g0):
+    """(F, h, D): each row's cubic `(a_i . u + c_i) D(s) - N_i(s, u) = F_i u + h_i` (its
+    coefficients of 1, s, s^2, s^3; rows x 4 x q and rows x 4), >= 0 on [0, 1] exactly
+    where the robust row holds for every mass (`mass_polynomials`), and D."""
+    D, P, p = mass_polynomials(k, G, g0)
+    return a[:, None, :] * D[None, :, None] - P, c[:, None] * D[None, :] - p, D
+
+
 # Q_1's entries (p_1 + p_0 - 2 y1, p_3 + y2, (p_2 - y2) / 2 + y1), then Q_2's (p_0, y2, y1)
 _LUKACS_P = np.array([[1.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0], [0.0, 0.0, 0.5, 0.0],
                       [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]])
@@ -716,16 +725,14 @@ def _best_over_masses(a, c, k, G, g0, u_min, u_max):
     """The u in the bound that makes a row's least value over the masses largest: the
     largest tau with `(a . u + c - tau) D(s) - N(s, u) >= 0` on [0, 1] (lukacs_cones;
     the row's terms k, G (3 x q), g0 (3) of `payload_mass_terms`)."""
-    D, P, p = mass_polynomials(k, G[None], g0[None])
-    P, p = P[0], p[0]
+    F, h, D = mass_cubics(a[None], np.array([c]), k, G[None], g0[None])
     q = len(a)
     prog = MathematicalProgram()
     z = prog.NewContinuousVariables(q + 3, "z")  # u, tau, y1, y2
     prog.AddBoundingBoxConstraint(u_min, u_max, z[:q])
-    G = np.zeros((1, 4, q + 3))
-    G[0, :, :q] = a[None, :] * D[:, None] - P
-    G[0, :, q] = -D
-    A, b = lukacs_cones(G, (c * D - p)[None], [[q + 1, q + 2]])
+    cubic = np.zeros((1, 4, q + 3))  # (a . u + c - tau) D(s) - N(s, u)
+    cubic[0, :, :q], cubic[0, :, q] = F[0], -D
+    A, b = lukacs_cones(cubic, h, [[q + 1, q + 2]])
     for A_k, b_k in zip(A[0], b[0], strict=True):
         prog.AddRotatedLorentzConeConstraint(A_k, b_k, z)
     prog.AddLinearCost(-np.eye(1, q + 3, q)[0], 0.0, z)

@@ -29,7 +29,7 @@ import numpy as np
 from pydrake.solvers import ClarabelSolver, MathematicalProgram, SolutionResult, SolverOptions
 
 from hocbf_drake.qp import QpResult, QpStatus
-from hocbf_drake.robust import lukacs_cones, mass_polynomials, mass_worst_case
+from hocbf_drake.robust import lukacs_cones, mass_cubics, mass_worst_case
 
 __all__ = ["MassSocp", "RobustSocp"]
 
@@ -90,9 +90,7 @@ class _ConeProgram:
             margins, report = margins_at(u)
             if play is not None and np.any(missed := ~play & (margins < -self._tol)):
                 return None, missed
-            bounds = np.concatenate([(u - self._u_min)[np.isfinite(self._u_min)],
-                                     (self._u_max - u)[np.isfinite(self._u_max)]])
-            residual = np.concatenate([margins, bounds])
+            residual = np.concatenate([margins, _bound_rows(u, self._u_min, self._u_max)])
             if residual.min(initial=0.0) >= -self._tol:  # False for NaN too
                 break
         else:
@@ -108,6 +106,11 @@ class _ConeProgram:
                         polished=False, reason=reason, num_controls=self._q,
                         num_barriers=self._nb, active_tolerance=0.0), np.full(self._report_size,
                                                                               nan)
+
+
+def _bound_rows(u, u_min, u_max):
+    """The residuals of the finite control bounds at u: u - u_min, then u_max - u."""
+    return np.concatenate([(u - u_min)[np.isfinite(u_min)], (u_max - u)[np.isfinite(u_max)]])
 
 
 class RobustSocp:
@@ -236,7 +239,7 @@ class MassSocp:
         self._q, self._nb = int(num_controls), int(num_barriers)
         self._u_min = np.asarray(u_min, dtype=float).reshape(self._q)
         self._u_max = np.asarray(u_max, dtype=float).reshape(self._q)
-        self._tol, self._active_tol = float(feasibility_tolerance), float(active_tolerance)
+        self._active_tol = float(active_tolerance)
         self._slots = {}  # number of rows in play -> its _MassSlots
         self._last = None  # the _MassSlots of the last solve
         self._active = np.zeros(self._nb, dtype=bool)  # active at the last answer
@@ -299,15 +302,13 @@ class MassSocp:
             margins = np.where(on, (a @ u_nom + c - worst) / norm, inf)
             self._last, self._active[:] = None, False
             return QpResult(z=u_nom.tolist(), residual=np.concatenate(
-                [margins, (u_nom - self._u_min)[np.isfinite(self._u_min)],
-                 (self._u_max - u_nom)[np.isfinite(self._u_max)]]).tolist(),
+                [margins, _bound_rows(u_nom, self._u_min, self._u_max)]).tolist(),
                 status=QpStatus.SOLVED, solver="active_set", polished=True, reason="",
                 num_controls=q, num_barriers=nb, active_tolerance=1e-9), worst
         # the cubic (a . u + c) D(s) - N(s, u) of each row, scaled: coefficients F u + h
-        D, P, p = mass_polynomials(k, G, g0)
+        F, h, D = mass_cubics(a, c, k, G, g0)
         scale = norm * np.abs(D).max()
-        F = (a[:, None, :] * D[None, :, None] - P) / scale[:, None, None]
-        h = (c[:, None] * D[None, :] - p) / scale[:, None]
+        F, h = F / scale[:, None, None], h / scale[:, None]
         play = broken | (on & self._active)
         while True:
             rows = np.flatnonzero(play)
@@ -318,10 +319,11 @@ class MassSocp:
             for cone, A_k, b_k in zip(slots.cones, A.reshape(-1, 3, slots.n),
                                       b.reshape(-1, 3), strict=True):
                 cone.UpdateCoefficients(A_k, b_k)
-            result, worst = slots.solve(u_nom, margins_at, play)
+            result, report = slots.solve(u_nom, margins_at, play)
             if result is not None:
+                worst = report
                 break
-            play |= worst  # the rows the answer missed
+            play |= report  # the rows the answer missed
         self._active = on & (np.asarray(result.residual[:nb]) <= self._active_tol)
         return result, worst
 
