@@ -36,6 +36,8 @@ Measured in one run (the machine is shared: the load is printed):
    and the forces, the sphere Jacobians and bias accelerations), rows
    (distances, normals, every HOCBF row, the unit scaling), the QP (the exact
    step), and the rest (Drake's dispatch and the controller's bookkeeping);
+   and the floor: the same filter with the table's 21 rows alone, interleaved
+   with the culled one (what an update costs with few rows in the QP);
 4. the curve: N = 2 .. 50 obstacles (63 .. 1071 rows), ours and OSCBF's,
    interleaved the same way.
 
@@ -388,6 +390,15 @@ def main(argv=None):
         print(f"   split of the update, {label} (a separate pass, timed inside each update):")
         for name, t in pieces.items():
             print("     " + _line(name, t))
+    floor, _, _ = build(0)  # the table's rows alone: what an update costs with few rows
+    run_updates(floor, states[:50], nominals[:50])
+    t = interleaved({name: lambda start, stop, c=c: run_updates(
+        c, states[start:stop], nominals[start:stop])[0]
+        for name, c in (("culled", culled), ("floor", floor))}, args.curve_states)
+    print(f"   the floor: the same filter with the table's {len(floor.hocbfs)} rows alone (no "
+          f"obstacles), {args.curve_states} states interleaved with the culled one: "
+          f"{np.median(t['floor']):.1f} µs against {np.median(t['culled']):.1f} µs culled "
+          f"({np.median(t['culled']) / np.median(t['floor']):.2f}x)")
 
     goals = []
     if peer is None:

@@ -1,11 +1,12 @@
 """What velocity noise costs the estimator filter, and what part of it is the noise margin.
 
-Issue 19's goal for the estimator is a tracking cost at least halfway between
-the worst-case rows and the nominal filter's on payload runs. With +-0.01 rad/s
-of velocity noise the campaign (hocbf_drake.scenarios.robust_campaign) meets
-it in 2 of 8 settings. This study separates the two margins an estimator
-filter keeps under noise, on the first noisy, undelayed case of each payload
-setting (the campaign's own draws):
+Issue 19's goals for the estimator are a tracking cost at least halfway
+between the worst-case rows and the nominal filter's on payload runs, and
+within 20 % of the nominal filter's on payload-free ones. This study
+separates the two margins an estimator filter keeps under +-0.01 rad/s of
+velocity noise, on the first noisy, undelayed case of each payload setting
+(the campaign's own draws, hocbf_drake.scenarios.robust_campaign, with its
+estimator):
 
 - "noise only": the whole payload known to every model (at the centre of
   the set), the damping as modelled, so that the rows keep only the
@@ -13,9 +14,12 @@ setting (the campaign's own draws):
   filter keeps too: a filter that knew tau_ext exactly would pay this, so
   where it is above the halfway mark no estimate of tau_ext meets the goal;
   as a ratio to the case's nominal filter and to the nominal filter of the
-  arm with its payload known;
-- the estimator filter (MomentumObserver, bound-optimal gains), whose bound
-  E carries `alpha 2 |M| dv / dt` of worst-case noise: per joint, its median
+  arm with its payload known (that arm has no model error but the noise:
+  the second ratio is what rows covering the noise with SampledDataError
+  pay there, the floor of the payload-free goal);
+- the estimator filter (MomentumObserver, bound-optimal gains; its bound E
+  carries `alpha 2 |M| dv / dt` of worst-case noise with the momentum from
+  the velocity, none from exact positions): per joint, its median
   over the run against the torque error it must cover (`estimate_steps`: the
   true |tau_ext - r| at every plant step, median and largest).
 

@@ -123,3 +123,29 @@ def test_the_estimate_from_the_positions_holds_on_one_clock_and_fails_on_two():
     check = estimate_check(result, parts)
     assert check["estimate_bound_failures"] > 10 and check["estimate_bound_slack"] < -1.0
 
+
+def test_the_campaigns_gain_cap_carries_the_estimate_over_the_first_control_and_no_more():
+    """The robust campaign's noisy, delayed case (its estimator: the momentum from the
+    positions, K_O at most 200 1/s): the bound holds at every plant step; uncapped (K_O =
+    inf, the one-period estimate, what `bound_optimal_gains` gives with no noise in the
+    momentum) it fails only in the first periods, the first control's jump from rest; what
+    the cap costs afterwards is its bound, 1.29 to 1.30 times the uncapped one's (median
+    per joint, t > 0.1 s)."""
+    from hocbf_drake.scenarios.robust_campaign import OBSERVERS, draw_cases
+
+    case = draw_cases(4)[3]  # 0+[0,4] kg, a one-period delay, +-0.01 rad/s of noise
+    assert (case.delay_steps, case.velocity_noise) == (1, 0.01)
+    assert OBSERVERS[True] == ("positions", 6.0, 200.0)
+    capped = case.config("estimator", 0.3)
+    assert capped.observer_gain == 200.0
+    result, parts, _ = run(capped, nominal_margins=False)
+    t, tau, r, bound = estimate_steps(result, parts)
+    assert (np.abs(tau - r) <= bound).all()
+    result, parts, _ = run(dataclasses.replace(capped, observer_gain=np.inf),
+                           nominal_margins=False)
+    t_inf, tau, r, bound_inf = estimate_steps(result, parts)
+    failed = (np.abs(tau - r) > bound_inf).any(axis=1)
+    assert failed.sum() >= 3 and t_inf[failed].max() < 4 * capped.dt  # measured 5, to 0.0146 s
+    later = t > 0.1
+    cost = np.median(bound[later], axis=0) / np.median(bound_inf[later], axis=0)
+    assert ((cost > 1.2) & (cost < 1.4)).all()

@@ -17,10 +17,15 @@ robust rows stating the setting's bounds (the unknown payload up to its
 width in that ball, damping off by up to 100 %, the delay by prediction,
 the noise's margin), and the MomentumObserver's estimate instead of the
 payload and damping bounds, its momentum from the better measured of v and
-q: from v (rate bound 3 E_0 per second) where v is exact, from q (exact
-here; no velocity noise enters) where v is noisy, at a rate bound of 6 E_0
-per second (its estimate follows the torque error's jumps at the control's
-steps more closely, and at 3 E_0/s its bound failed by 0.8 N m in a case).
+q: from v (rate bound 3 E_0 per second, K_O at most 50 1/s) where v is
+exact, from q (exact here; no velocity noise enters) where v is noisy, at a
+rate bound of 6 E_0 per second (its estimate follows the torque error's
+jumps at the control's steps more closely, and at 3 E_0/s its bound failed
+by 0.8 N m in a case) and K_O at most 200 1/s. With no noise in its
+momentum the bound-optimal gain is infinite (the one-period estimate); the
+cap carries E_0 over the first periods, where the first control's jump from
+rest breaks the rate bound: with a delay the bound fails there for a few
+plant steps uncapped (in the 4 draws tried) and at 400 1/s (3 of 6).
 Every number of a record is computed from the run; `summarize` groups them
 by setting and filter.
 
@@ -52,8 +57,9 @@ PAYLOADS = ((0.0, 4.0), (4.0, 4.0), (8.0, 3.0), (11.0, 3.0))  # (known, unknown 
 SETTINGS = tuple(itertools.product(PAYLOADS, (0, 1), (0.0, 0.01)))  # payload, delay, noise
 COM_CENTER, COM_RADIUS = (0.0, 0.0, 0.15), 0.1
 TIME_STEP, DT = 2.0**-10, 5 * 2.0**-10  # the plant's step, the filter's period (s)
-#: The estimator filter's observer by velocity noise: (momentum_from, rate bound over E_0).
-OBSERVERS = {False: ("velocity", 3.0), True: ("positions", 6.0)}
+#: The estimator filter's observer by velocity noise: (momentum_from, rate bound over E_0
+#: (1/s), largest K_O (1/s)).
+OBSERVERS = {False: ("velocity", 3.0, 50.0), True: ("positions", 6.0, 200.0)}
 
 
 @dataclass(frozen=True)
@@ -77,10 +83,10 @@ class RobustCase:
 
     def config(self, filter_, duration=SWEEP["duration"]):
         """The ArmConfig of this case for one filter."""
-        momentum, rate = OBSERVERS[self.velocity_noise > 0]
+        momentum, rate, gain = OBSERVERS[self.velocity_noise > 0]
         return ArmConfig(**{**SWEEP, "duration": duration}, filter=filter_,
                          time_step=TIME_STEP, dt=DT, observer_momentum=momentum,
-                         observer_rate=rate,
+                         observer_rate=rate, observer_gain=gain,
                          payload_known=self.known, payload_mass=self.payload_mass,
                          payload_com=self.payload_com, payload_com_center=COM_CENTER,
                          payload_com_radius=COM_RADIUS, payload_mass_max=self.width,
