@@ -434,13 +434,13 @@ def payload_cones(state, error, frame, w, torque=None):
     J, bias = _point_kinematics(state, frame, error.center)
     J_r, J_c = J[:3], J[3:]
     # |L^-1 X^T| and its least singular value from X M^-1 X^T; |L^-1 w_i|^2 = w_i M^-1 w_i
-    Minv_J = state.solve_mass(J.T)
+    Minv = state.solve_mass(np.hstack([J.T, w.T]))  # M^-1 [J^T, w^T], one solve
+    Minv_J, Minv_w = Minv[:, :6], Minv[:, 6:]  # nv x 6, nv x rows
     sigma_r = sqrt(max(np.linalg.eigvalsh(J_r @ Minv_J[:, :3])[-1], 0.0))
     low, high = (sqrt(max(v, 0.0)) for v in np.linalg.eigvalsh(J_c @ Minv_J[:, 3:])[[0, -1]])
     rho, m, iota = error.radius, float(error.mass_max), float(error.inertia_max)
     a = (high + rho * sigma_r) ** 2  # >= the largest eigenvalue of A anywhere in the ball
     a_lo = max(low - rho * sigma_r, 0.0) ** 2  # <= the least
-    Minv_w = state.solve_mass(w.T)  # nv x rows
     s = np.sqrt(np.maximum((w.T * Minv_w).sum(axis=0), 0.0))  # |L^-1 w_i|
     k = s * m * sqrt(a / (1.0 + m * a))  # the Cauchy-Schwarz bound
     if iota == 0.0:  # a point mass: the force bound too, per row
@@ -502,10 +502,11 @@ def payload_mass_terms(state, error, frame, w):
     plant = state.model.plant
     J, bias = _point_kinematics(state, frame, error.center)
     J_c = J[3:]
-    lam, V = np.linalg.eigh(J_c @ state.solve_mass(J_c.T))
+    Minv = state.solve_mass(np.hstack([J_c.T, w.T]))  # M^-1 [J_c^T, w^T], one solve
+    lam, V = np.linalg.eigh(J_c @ Minv[:, :3])
     m = float(error.mass_max)
     gravity = plant.gravity_field().gravity_vector()
-    beta = m * (V.T @ (J_c @ state.solve_mass(w.T))).T  # rows x 3
+    beta = m * (V.T @ (J_c @ Minv[:, 3:])).T  # rows x 3
     G = beta[:, :, None] * (V.T @ (J_c @ state.Minv_B))[None]
     g0 = beta * (V.T @ (J_c @ state.vdot_drift + bias.translational() - gravity))[None]
     return m * np.maximum(lam, 0.0), G, g0

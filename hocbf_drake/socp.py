@@ -108,6 +108,13 @@ class _ConeProgram:
                                                                               nan)
 
 
+def _row_norms(a):
+    """|a_i| of each row (1 where a_i = 0): the rows' margins are reported per unit of u."""
+    norm = np.sqrt((a * a).sum(axis=1))
+    norm[norm == 0.0] = 1.0
+    return norm
+
+
 def _bound_rows(u, u_min, u_max):
     """The residuals of the finite control bounds at u: u - u_min, then u_max - u."""
     return np.concatenate([(u - u_min)[np.isfinite(u_min)], (u_max - u)[np.isfinite(u_max)]])
@@ -172,8 +179,7 @@ class RobustSocp:
         if not all(np.isfinite(v).all() for v in data):
             return self._program.failed(QpStatus.NON_FINITE, "a row, a cone or the nominal "
                                         "control is not finite")
-        norm = np.sqrt((a * a).sum(axis=1))
-        norm[norm == 0.0] = 1.0
+        norm = _row_norms(a)
         G = np.hstack([a, -coef]) / norm[:, None]
         # A row that binds only where |u| passes 1e12 (its coefficients vanish: an arm at
         # a singular pose) is left to the check below: its bound ~ -1e18 wrecks Clarabel.
@@ -280,8 +286,7 @@ class MassSocp:
             return self._slots_for(0).failed(
                 QpStatus.NON_FINITE, "a row, the mass's terms or the nominal control is not "
                 "finite")
-        norm = np.sqrt((a * a).sum(axis=1))
-        norm[norm == 0.0] = 1.0
+        norm = _row_norms(a)
 
         def margins_at(u):
             worst = mass_worst_case(k, G @ u + g0)[0]

@@ -400,11 +400,12 @@ class PlantRows:
         self._nb, self._q = len(self._hocbfs), model.num_controls
         self._payloads = [(e, frame) for e, frame in self._errors
                           if isinstance(e, PayloadError)]
+        # the torque errors, which act beside a payload through its mass matrix
+        self._torque_errors = [e for e, _ in self._errors if isinstance(e, EstimatedTorqueError)
+                               or (isinstance(e, AdditiveError) and e.on == "torque")]
         # one point mass of unknown mass, no torque error beside it: the exact rows
-        self._mass = len(self._payloads) == 1 and self._payloads[0][0].is_point_mass and not any(
-            isinstance(e, EstimatedTorqueError) or (isinstance(e, AdditiveError)
-                                                    and e.on == "torque")
-            for e, _ in self._errors)
+        self._mass = (len(self._payloads) == 1 and self._payloads[0][0].is_point_mass
+                      and not self._torque_errors)
         self._lipschitz = {id(error): self._lipschitz_of(error) for error, _ in self._errors
                            if isinstance(error, SampledDataError)}
         self.layout = RowLayout(num_barriers=self._nb, num_clfs=0, num_controls=self._q,
@@ -503,20 +504,21 @@ class PlantRows:
         """(center, box, ball) of the torque errors stated beside a payload (see
         robust.torque_reach), or None: the sum of every AdditiveError on the torque and
         every EstimatedTorqueError (r +- E) at this state."""
+        if not self._torque_errors:
+            return None
         nv = self._model.num_velocities
-        center, box, ball, any_ = np.zeros(nv), np.zeros(nv), 0.0, False
-        for error, _ in self._errors:
-            if isinstance(error, AdditiveError) and error.on == "torque":
+        center, box, ball = np.zeros(nv), np.zeros(nv), 0.0
+        for error in self._torque_errors:
+            if isinstance(error, AdditiveError):
                 bound, gain = error.sized(nv)
                 if error.norm == "2":
                     ball += float(bound[0])
                 else:
                     box = box + bound + gain * np.abs(state.v)
-                any_ = True
-            elif isinstance(error, EstimatedTorqueError):
+            else:  # an EstimatedTorqueError: r +- E
                 estimate = np.asarray(state.inputs[error.port], dtype=float)
-                center, box, any_ = center + estimate[:nv], box + estimate[nv:], True
-        return (center, box, ball) if any_ else None
+                center, box = center + estimate[:nv], box + estimate[nv:]
+        return center, box, ball
 
     def lipschitz(self, error):
         """(L_q, L_v), rows x nq and rows x nv, the rows' Lipschitz constants of a
