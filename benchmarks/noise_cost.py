@@ -16,7 +16,8 @@ estimator):
   as a ratio to the case's nominal filter and to the nominal filter of the
   arm with its payload known (that arm has no model error but the noise:
   the second ratio is what rows covering the noise with SampledDataError
-  pay there, the floor of the payload-free goal);
+  pay there, the floor of the payload-free goal), with the margin's v part
+  from the rows' own slopes (the scenario's default) and from L_v;
 - the estimator filter (MomentumObserver, bound-optimal gains; its bound E
   carries `alpha 2 |M| dv / dt` of worst-case noise with the momentum from
   the velocity, none from exact positions): per joint, its median
@@ -72,12 +73,16 @@ def main(argv=None):
         for name in ("nominal", "robust"):
             rms["known " + name], _, _ = tracking(
                 noise_only(case.config(name, args.duration), case))
+        rms["known robust, L_v"], _, _ = tracking(dataclasses.replace(
+            noise_only(case.config("robust", args.duration), case), velocity_slopes="lipschitz"))
         print(f"   tracking / nominal's: robust rows {rms['robust'] / rms['nominal']:.2f}, "
               f"estimator {rms['estimator'] / rms['nominal']:.2f} (halfway {halfway:.2f})")
-        print(f"   payload known, noise margin only: {rms['known robust'] / rms['nominal']:.2f} x "
-              f"the case's nominal filter, {rms['known robust'] / rms['known nominal']:.2f} x "
-              f"that of the arm with its payload known ({rms['known robust']:.4f}, "
-              f"{rms['nominal']:.4f}, {rms['known nominal']:.4f} rad)")
+        for label, key in (("the rows' own slopes in v", "known robust"),
+                           ("L_v . dv", "known robust, L_v")):
+            print(f"   payload known, noise margin only ({label}): "
+                  f"{rms[key] / rms['nominal']:.2f} x the case's nominal filter, "
+                  f"{rms[key] / rms['known nominal']:.2f} x that of the arm with its payload "
+                  f"known ({rms[key]:.4f}, {rms['nominal']:.4f}, {rms['known nominal']:.4f} rad)")
         parts, result = estimator
         _, tau, r, bound = estimate_steps(result, parts)
         error = np.abs(tau - r)

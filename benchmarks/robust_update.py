@@ -7,7 +7,8 @@ that holds the arm still plus noise (N(0, 5) N m), and "pushes", that torque
 plus a uniform +-60 N m within 0.95 of the effort limits (most rows then
 bind for some payload). The median update time (µs) with no model error, an additive
 torque box, the same with a viscous part, an estimate's port, a sampled-data
-margin (stated Lipschitz constants, as the scenario caches them), a
+margin (stated Lipschitz constants, as the scenario caches them; its v part
+from L_v, and from each row's own slopes in v at the state), a
 payload (the cone program: Clarabel), and a point mass of unknown mass at a
 known point (the exact rows: two rotated cones per row, Clarabel), each as
 a ratio to the nominal update
@@ -35,7 +36,8 @@ FORMS = {
     "torque box": [AdditiveError(5.0, on="torque")],
     "torque box + viscous": [AdditiveError(5.0, on="torque", velocity_gain=0.5)],
     "estimate port": [EstimatedTorqueError()],
-    "sampled data": "sampled",
+    "sampled data": "lipschitz",
+    "sampled data, state slopes": "state",
     "payload (cone program)": [PayloadError(scenario.PAYLOAD_FRAME, mass_max=5.0,
                                             com_lower=[-0.1, -0.1, 0.05],
                                             com_upper=[0.1, 0.1, 0.25], com_radius=0.1)],
@@ -71,9 +73,9 @@ def main(argv=None):
         nominals["pushes"].append(np.clip(held + rng.uniform(-60, 60, 7), -limit, limit))
     timers = {}
     for name, errors in FORMS.items():
-        if errors == "sampled":
-            errors = [e for e in scenario.model_errors(
-                scenario.ArmConfig(filter="estimator", velocity_noise=0.01), plant)]
+        if isinstance(errors, str):  # the sampled-data margin, its v part as named
+            errors = scenario.model_errors(scenario.ArmConfig(
+                filter="estimator", velocity_noise=0.01, velocity_slopes=errors), plant)
         controller = HocbfClfController(model=mb.model, hocbfs=hocbfs, dt=config.dt,
                                         use_nominal_control=True, check_initial_state=False,
                                         model_error=errors)

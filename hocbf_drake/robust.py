@@ -50,7 +50,16 @@ The forms here:
   L_v . dv` with L the row's Lipschitz constants in each coordinate (DESIGN.md,
   "Sampled data on the numeric route"): stated, or estimated from sampled
   states when the controller is built (an estimate, not a bound: the margin
-  is then as good as the sample). It plays the part the symbolic route's
+  is then as good as the sample). With `velocity_slopes="state"` the v part
+  is the row's own: at fixed q the row of a barrier b(q) of relative degree 2
+  is c(v) + a(q) u, and over `|v - v_k| <= dv` it falls by at most `|g| . dv
+  + dv^T H dv / 2`, g = dc/dv at x_k and H a bound on `|d^2 c / dv^2|`
+  estimated with L (for linear class-K functions c is a quadratic in v: H
+  depends on q alone). g comes from one-sided differences of c in each v_j
+  (`PlantHOCBF.velocity_slopes`: the plant's forces and bias accelerations
+  swept, `PlantState.velocity_slopes`), within `h_j H_jj / 2`, which is
+  added. Rows whose barrier gives no slopes keep `L_v . dv`.
+  It plays the part the symbolic route's
   interval margin (hocbf_drake.intersample) plays there: that one encloses
   the states reachable in a period by interval arithmetic on the model's
   expressions and bounds the row's fall over them at every step, certified;
@@ -316,6 +325,13 @@ class SampledDataError:
             the bound, times `safety`.
         samples, seed, safety, control_fraction: that estimate's states, seed,
             factor (>= 1) and spread of controls (in (0, 1]).
+        velocity_slopes: "lipschitz" (the v part of the margin `L_v . dv`)
+            or "state" (each row's own slopes in v at the sampled state, and
+            a bound on its curvature in v: see the module).
+        curvature: with velocity_slopes="state", {HOCBF name: nv x nv} bounds
+            on `|d^2 c / dv_i dv_j|` of its row, or None: estimated when the
+            controller is built, as the largest at the same sampled states
+            as L, times `safety`.
     """
 
     period: float
@@ -328,6 +344,8 @@ class SampledDataError:
     seed: int = 0
     safety: float = 1.5
     control_fraction: float = 0.25
+    velocity_slopes: str = "lipschitz"
+    curvature: dict | None = None
 
     def __post_init__(self):
         if not (np.isfinite(self.period) and self.period > 0):
@@ -344,6 +362,21 @@ class SampledDataError:
         if not 0.0 < self.control_fraction <= 1.0:
             raise ValueError(f"SampledDataError control_fraction={self.control_fraction!r} "
                              "must be in (0, 1]")
+        if self.velocity_slopes not in ("lipschitz", "state"):
+            raise ValueError(f"SampledDataError velocity_slopes={self.velocity_slopes!r} must "
+                             "be 'lipschitz' or 'state'")
+        if self.curvature is not None and self.velocity_slopes != "state":
+            raise ValueError("SampledDataError curvature= is read only with "
+                             f"velocity_slopes='state' (not {self.velocity_slopes!r})")
+
+    def motion_bounds(self, nq, nv):
+        """(T, a_max or None, e_q, e_v) for nq positions and nv velocities: T = (1 + delay)
+        period and the stated bounds as arrays (None: a_max from the control bound at x)."""
+        a_max = None if self.acceleration_bound is None else _nonnegative(
+            self.acceleration_bound, "acceleration_bound", nv)
+        return ((1 + self.delay_steps) * self.period, a_max,
+                _nonnegative(self.position_error, "position_error", nq),
+                _nonnegative(self.velocity_error, "velocity_error", nv))
 
 
 def as_model_errors(model_error):
@@ -371,24 +404,31 @@ def additive_margin(w, error, v):
     return np.abs(w) @ (bound + gain * np.abs(v))  # sum_j |w_j| (D_j + k_j |v_j|)
 
 
-def sampled_data_margin(state, error, lipschitz):
+def sampled_data_margin(state, error, lipschitz, slopes=None, bounds=None):
     """Each row's sampled-data margin `L_q . dq + L_v . dv` at a PlantState (see the module).
 
-    lipschitz: (L_q, L_v), rows x nq and rows x nv.
+    lipschitz: (L_q, L_v), rows x nq and rows x nv. slopes: None, or (G, H,
+    h) of `velocity_slopes="state"`: G (rows x nv) each row's one-sided
+    differences of c in v at the state, with steps h (nv): within `h_j / 2
+    |d^2 c / dv_j^2|` of dc/dv (a NaN row: none, L_v is used), H (rows x nv x
+    nv) the bound of its `|d^2 c / dv^2|`. bounds: the
+    error's `motion_bounds` for the model (default: found here).
     """
     model = state.model
-    T = (1 + error.delay_steps) * error.period
-    if error.acceleration_bound is None:
+    T, a_max, e_q, e_v = bounds or error.motion_bounds(model.num_positions,
+                                                       model.num_velocities)
+    if a_max is None:
         reach = np.maximum(np.abs(model.u_min), np.abs(model.u_max))
         a_max = np.abs(state.vdot_drift) + np.abs(state.Minv_B) @ reach
-    else:
-        a_max = _nonnegative(error.acceleration_bound, "acceleration_bound",
-                             model.num_velocities)
-    dv = T * a_max + _nonnegative(error.velocity_error, "velocity_error", model.num_velocities)
-    dq = T * (np.abs(state.v) + T * a_max) + _nonnegative(
-        error.position_error, "position_error", model.num_positions)
+    dv = T * a_max + e_v
+    dq = T * (np.abs(state.v) + T * a_max) + e_q
     L_q, L_v = lipschitz
-    return L_q @ dq + L_v @ dv
+    if slopes is None:
+        return L_q @ dq + L_v @ dv
+    G, H, h = slopes
+    # the fall of c(q_k, v) over |v - v_k| <= dv: |g| . dv + dv^T H dv / 2, g within h H_jj / 2
+    fall = (np.abs(G) + 0.5 * h * np.diagonal(H, axis1=1, axis2=2)) @ dv + 0.5 * (H @ dv) @ dv
+    return L_q @ dq + np.where(np.isnan(fall), L_v @ dv, fall)
 
 
 def payload_cones(state, error, frame, w, torque=None):

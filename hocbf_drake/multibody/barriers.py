@@ -57,6 +57,12 @@ class PlantHOCBF:
         value: `fn(state) -> b` (None where a slot is off) where b alone is
             cheaper than `kinematics` (the logs' b at every step); default
             the first entry of `kinematics`.
+        bias_slopes: `fn(state) ->` the one-sided differences of `Jdot_b v +
+            kappa_t` in each v_j with the steps of `PlantState.velocity_slopes`
+            (nv values; `PlantState.point_slopes` gives a point's), of a
+            relative degree 2 barrier; 0 where `Jdot_b v + kappa_t` does not
+            depend on v (a joint's limit); or None: then the row has no
+            `velocity_slopes`.
 
     Raises:
         ValueError: not m class-K functions; or (not a slot) `L_g L_f^{m-1} b`
@@ -67,7 +73,8 @@ class PlantHOCBF:
                  relative_degree: int, class_k: Sequence[ClassK], name: str,
                  switchable: bool = False,
                  extra: tuple[Sequence[str], Callable[[PlantState], Sequence[float]]] | None = None,
-                 value: Callable[[PlantState], float | None] | None = None):
+                 value: Callable[[PlantState], float | None] | None = None,
+                 bias_slopes: Callable[[PlantState], np.ndarray] | None = None):
         self.model = model
         self.name = name
         self.relative_degree = relative_degree
@@ -87,6 +94,10 @@ class PlantHOCBF:
         self.extra_names, self._extra = extra if extra is not None else ((), lambda state: ())
         order = relative_degree - 1
         self._jets = [alpha.jet(order - i) for i, alpha in enumerate(chain.functions)]
+        if not (bias_slopes is None or callable(bias_slopes) or (
+                isinstance(bias_slopes, (int, float)) and bias_slopes == 0)):
+            raise ValueError(f"bias_slopes={bias_slopes!r} must be a function, 0 or None")
+        self._bias_slopes = bias_slopes if relative_degree == 2 else None
         self._offsets = chain.offsets
         if not switchable:
             self._check_relative_degree()
@@ -205,6 +216,49 @@ class PlantHOCBF:
         a = db_dv @ state.Minv_B
         c = drift_q + float(db_dv @ state.vdot_drift) + alpha1  # eq. (18), m = 1
         return (b,), a, c, db_dv
+
+    @property
+    def has_velocity_slopes(self) -> bool:
+        """True if `velocity_slopes` gives the row's dc/dv (degree 2, with bias_slopes)."""
+        return self._bias_slopes is not None
+
+    @property
+    def power_chain(self) -> bool:
+        """True for degree 2 with power-family alpha_1, alpha_2 (k = p1, q1, p2, q2)."""
+        return (self.relative_degree == 2 and self._jets[0] is _power_jet_1
+                and self._jets[1] is _power_jet_0)
+
+    @property
+    def bias_slopes(self) -> Callable[[PlantState], np.ndarray] | int | None:
+        """What the constructor was given as bias_slopes (a function; 0, none in v; or
+        None, unknown)."""
+        return self._bias_slopes
+
+    def velocity_slopes(self, state: PlantState, k: Vector, psi: Sequence[float],
+                        w: np.ndarray) -> np.ndarray | None:
+        """The one-sided differences of the row's c in each v_j (nv) at a PlantState, with
+        the steps h of `PlantState.velocity_slopes`, from its `row_at`'s psi and w = J_b;
+        None without bias_slopes (and at relative degree 1).
+
+        The row's a = J_b M^-1 B does not depend on v. By eq. (18) c = J_b vdot_0 + Jdot_b
+        v + kappa_t + alpha_1'(b) bdot + alpha_2(psi_1): vdot_0 from the sweep, Jdot_b v +
+        kappa_t from bias_slopes, alpha_1'(b) J_b exact (bdot is linear in v) and
+        `(alpha_2(psi_1 + h_j J_bj) - alpha_2(psi_1)) / h_j`: each within `h_j / 2 |d^2 c
+        / dv_j^2|` of dc/dv_j, none for a quadratic c (PlantRows computes the power-family
+        rows' together, on arrays).
+        """
+        if self._bias_slopes is None:
+            return None
+        o = self._offsets
+        b, psi1 = psi
+        drift, _, h = state.velocity_slopes()
+        _, dalpha1 = self._jets[0](b, *k[o[0]:o[1]])
+        k2 = k[o[1]:o[2]]
+        (alpha2,) = self._jets[1](psi1, *k2)
+        dalpha2 = np.array([(self._jets[1](psi1 + h_j * w_j, *k2)[0] - alpha2) / h_j
+                            for h_j, w_j in zip(h, w, strict=True)])
+        g = w @ drift + dalpha1 * w + dalpha2
+        return g + self._bias_slopes(state) if callable(self._bias_slopes) else g
 
     def evaluate(self, x: Vector, t: float = 0.0, parameters: ParameterValues = None,
                  class_k_parameters: Vector | None = None) -> HocbfRow:

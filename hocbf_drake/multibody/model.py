@@ -264,15 +264,17 @@ class MultibodyModel:
         return self._symbolic
 
     # Barriers.
-    def _hocbf(self, name, class_k, *, symbolic, kinematics, relative_degree, kwargs):
-        """An HOCBF on either route: symbolic b (an Expression), or numeric kinematics."""
+    def _hocbf(self, name, class_k, *, symbolic, kinematics, relative_degree, kwargs,
+               bias_slopes=None):
+        """An HOCBF on either route: symbolic b (an Expression), or numeric kinematics (and
+        the slopes in v of its Jdot_b v, PlantHOCBF's bias_slopes)."""
         model = self.model
         if isinstance(model, ControlAffineModel):  # the symbolic route
             return HOCBF(model, symbolic(), class_k=class_k, name=name, **kwargs)
         if kwargs:
             raise ValueError(f"{sorted(kwargs)} are HOCBF arguments of route='symbolic'")
         return PlantHOCBF(model, kinematics, relative_degree=relative_degree,
-                          class_k=class_k, name=name)
+                          class_k=class_k, name=name, bias_slopes=bias_slopes)
 
     def joint_limit_hocbfs(self, joint: str | Joint, *, class_k: Sequence[ClassK],
                            lower: float | None = None, upper: float | None = None,
@@ -314,7 +316,7 @@ class MultibodyModel:
             out.append(self._hocbf(
                 f"{joint.name()}_{side}", class_k, relative_degree=2, kwargs=kwargs,
                 symbolic=lambda sign=sign, edge=limit + sign * margin: sign * (q - edge),
-                kinematics=kinematics))
+                kinematics=kinematics, bias_slopes=0))  # Jdot_b v = 0
             out[-1].joint_limit = (iq, iv, sign, limit + sign * margin)  # rows batched
         if not out:
             raise ValueError(f"the joint {joint.name()!r} has no finite limit; pass lower "
@@ -396,7 +398,7 @@ class MultibodyModel:
             name or f"{frame.name()}_half_space", class_k, relative_degree=2, kwargs=kwargs,
             symbolic=lambda: sum(n[i] * e for i, e in enumerate(
                 self.frame_position(frame, point))) - offset,
-            kinematics=kinematics)
+            kinematics=kinematics, bias_slopes=lambda state: n @ state.point_slopes(frame, key))
 
     def point_in_box_hocbfs(self, frame: str | Frame, *, lower: Vector, upper: Vector,
                             class_k: Sequence[ClassK], point: Vector = (0, 0, 0),
@@ -466,13 +468,24 @@ class MultibodyModel:
             return (*static, float(-2.0 * d @ c1),
                     float(-4.0 * Jv @ c1 + 2.0 * c1 @ c1 - 2.0 * d @ c2))
 
+        def bias_slopes(state):  # one-sided in each v_j: 2 d . Jdot v + 2 |J v|^2 (- 4 J v . c')
+            p, J, _ = state.point(frame, key)
+            d = p - (c if path is None else path.value(state.t).reshape(3))
+            Jv = J @ state.v
+            if path is not None:
+                Jv = Jv - path.EvalDerivative(state.t, 1).reshape(3)
+            h = state.velocity_slopes()[2]
+            return (2.0 * d @ state.point_slopes(frame, key) + 4.0 * Jv @ J
+                    + 2.0 * h * np.einsum("ij,ij->j", J, J))
+
         def symbolic():
             assert c is not None  # a fixed centre: a moving one was refused above
             p = self.frame_position(frame, point)
             return sum((p[i] - c[i]) ** 2 for i in range(3)) - r2
 
         return self._hocbf(name or f"{frame.name()}_sphere", class_k, relative_degree=2,
-                           kwargs=kwargs, symbolic=symbolic, kinematics=kinematics)
+                           kwargs=kwargs, symbolic=symbolic, kinematics=kinematics,
+                           bias_slopes=bias_slopes)
 
     def collision_hocbfs(self, *, slots: int, max_distance: float, d_safe: float,
                          class_k: Sequence[ClassK], name: str = "collision",

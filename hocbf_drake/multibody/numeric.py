@@ -39,16 +39,19 @@ from pydrake.common.eigen_geometry import Quaternion
 from pydrake.math import RigidTransform
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import (
+    ForceElementIndex,
     JacobianWrtVariable,
     ModelInstanceIndex,
     MultibodyForces,
     RigidBody,
+    UniformGravityFieldElement,
 )
 from pydrake.symbolic import Variable
 from pydrake.systems.framework import Context, Diagram
 from scipy.linalg.lapack import dposv
 
 from hocbf_drake.aliases import ParameterValues, VariableArray, Vector, Vectors
+from hocbf_drake.class_k import power_arrays, power_jet_arrays
 from hocbf_drake.model import ModelBase
 from hocbf_drake.qp import all_finite, unit_rows
 from hocbf_drake.robust import (
@@ -139,8 +142,24 @@ class PlantModel(ModelBase):
         self._qdot_is_v = plant.IsVelocityEqualToQDot()
         self._forces = MultibodyForces(plant)
         self._zero_vdot = np.zeros(nv)
+        self._damping_slopes = self._joint_damping_slopes()
         self.num_positions = self._positions.size
         self.num_velocities = self._velocities.size
+
+    def _joint_damping_slopes(self):
+        """d tau / dv of the force elements (nv x nv) where gravity is the plant's only one:
+        the joints' damping, -diag(d) (its parameters in the model's context); else None."""
+        plant = self.plant
+        if not (plant.num_force_elements() == 1 and isinstance(
+                plant.get_force_element(ForceElementIndex(0)), UniformGravityFieldElement)):
+            return None
+        d = np.zeros(plant.num_velocities())
+        for i in plant.GetJointIndices():
+            joint = plant.get_joint(i)
+            if joint.num_velocities():
+                start = joint.velocity_start()
+                d[start:start + joint.num_velocities()] = joint.GetDampingVector(self._context)
+        return -np.diag(d[self._velocities])
 
     def state_at(self, x: Vector, t: float = 0.0, theta: Vector = ()) -> "PlantState":
         """The plant quantities at x = (q, v) of the model, time t, parameters theta.
@@ -254,7 +273,10 @@ class PlantState:
         self.inputs = {}  # the controller's abstract inputs (a simulated SceneGraph's query)
         self._context = model._set(x, theta)
         self._dynamics: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # vdot_0, M^-1 B, M
+        self._tau = None  # tau_g + tau_other - C v, beside _dynamics
         self._points = {}
+        self._point_frames = {}  # per point: (frame, p_FQ as an array)
+        self._slopes = None  # velocity_slopes' sweep
 
     def mass_and_forces(self):
         """(M, tau_g + tau_other - C v) of the model's velocities at this state."""
@@ -269,6 +291,7 @@ class PlantState:
     def _solve_dynamics(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """M^-1 [tau, B], computed on first use (a barrier's value needs none of it)."""
         M, tau = self.mass_and_forces()
+        self._tau = tau
         self._dynamics = dynamics = self._solve(M, tau, self.model._B)
         return dynamics
 
@@ -317,6 +340,64 @@ class PlantState:
         plant, context = model.plant, self.context()
         return plant.MapVelocityToQDot(context, plant.GetVelocities(context))[model._positions]
 
+    #: velocity_slopes' step in v_j, times max(1, |v_j|)
+    SLOPE_STEP = 1e-6
+
+    def velocity_slopes(self):
+        """(d vdot_0 / dv, {point key: d (Jdot v) / dv}, h) at this x, from one sweep over v.
+
+        Per velocity j the plant's forces and the bias accelerations of every
+        point asked for so far (`point`) at v + h_j e_j, `h_j = SLOPE_STEP
+        max(1, |v_j|)`: one-sided differences, within h_j / 2 times the second
+        derivative in v_j (C v and Jdot v are quadratics in v, the damping
+        linear). d vdot_0 / dv = M^-1 d tau / dv (nv x nv); a point's 3 x nv.
+        """
+        if self._slopes is None or not self._points.keys() <= self._slopes[1].keys():
+            self._slopes = self._sweep()
+        return self._slopes
+
+    def _sweep(self):
+        """`velocity_slopes`, computed (the context's v restored after)."""
+        model, plant = self.model, self.model.plant
+        M = self._dynamics[2] if self._dynamics is not None else self._solve_dynamics()[2]
+        tau0, context, world = self._tau, self.context(), plant.world_frame()
+        assert tau0 is not None  # set beside _dynamics
+        points = [(*self._point_frames[key], bias, key)
+                  for key, (_, _, bias) in self._points.items()]
+        nv = model.num_velocities
+        h = self.SLOPE_STEP * np.maximum(1.0, np.abs(self.v))
+        D = np.empty((nv, nv))
+        S = {key: np.empty((3, nv)) for *_, key in points}
+        v_all = plant.GetVelocities(context)
+        shifted = np.tile(v_all, (nv, 1))
+        shifted[np.arange(nv), model._velocities] += h
+        damping = model._damping_slopes  # gravity the only force element: the forces at v
+        if damping is not None:
+            plant.CalcForceElementsContribution(context, model._forces)
+        try:
+            for j in range(nv):
+                plant.SetVelocities(context, shifted[j])
+                if damping is None:
+                    plant.CalcForceElementsContribution(context, model._forces)
+                D[:, j] = -plant.CalcInverseDynamics(context, model._zero_vdot, model._forces)[
+                    model._velocities_1d]
+                for frame, point, _, key in points:
+                    S[key][:, j] = plant.CalcBiasTranslationalAcceleration(
+                        context, JacobianWrtVariable.kV, frame, point, world, world)[:, 0]
+        finally:
+            plant.SetVelocities(context, v_all)
+        D -= tau0[:, None]
+        D /= h
+        if damping is not None:  # the joints' damping, -d v, held at v in the sweep
+            D += damping
+        for _, _, bias, key in points:
+            S[key] -= bias[:, None]
+            S[key] /= h
+        _, drift, info = dposv(M, D)
+        if info != 0:
+            drift = np.linalg.solve(M, D)
+        return drift, S, h
+
     def context(self):
         """The model's plant context, set to this state."""
         model = self.model
@@ -345,7 +426,14 @@ class PlantState:
             bias = plant.CalcBiasTranslationalAcceleration(
                 context, JacobianWrtVariable.kV, frame, point, world, world).reshape(3)
             self._points[key] = (p, J[:, self.model._velocities], bias)
+            self._point_frames[key] = (frame, point)
         return self._points[key]
+
+    def point_slopes(self, frame, p_FQ):
+        """The one-sided differences of Jdot_WQ v in each v_j (3 x nv; `velocity_slopes`)
+        of a point Q fixed in a frame."""
+        self.point(frame, p_FQ)
+        return self.velocity_slopes()[1][(int(frame.index()), p_FQ)]
 
 
 class PlantRows:
@@ -408,6 +496,23 @@ class PlantRows:
                       and not self._torque_errors)
         self._lipschitz = {id(error): self._lipschitz_of(error) for error, _ in self._errors
                            if isinstance(error, SampledDataError)}
+        self._motion = {id(error): error.motion_bounds(model.num_positions, model.num_velocities)
+                        for error, _ in self._errors if isinstance(error, SampledDataError)}
+        # the rows with slopes in v: power-family chains together (their k and psi entries)
+        power = [i for i, h in enumerate(self._hocbfs)
+                 if getattr(h, "has_velocity_slopes", False) and h.power_chain]
+        self._power_slopes = (np.array(power, dtype=int),
+                              np.array([np.arange(4) + self._slices[i].start for i in power],
+                                       dtype=int).reshape(-1, 4),
+                              np.array([np.arange(2) + self._psi_slices[i].start for i in power],
+                                       dtype=int).reshape(-1, 2))
+        self._general_slopes = [i for i, h in enumerate(self._hocbfs)
+                                if getattr(h, "has_velocity_slopes", False) and i not in power]
+        self._bias_slopes = [(i, self._hocbfs[i].bias_slopes) for i in power
+                             if callable(self._hocbfs[i].bias_slopes)]
+        self._curvature = {id(error): self._curvature_of(error) for error, _ in self._errors
+                           if isinstance(error, SampledDataError)
+                           and error.velocity_slopes == "state"}
         self.layout = RowLayout(num_barriers=self._nb, num_clfs=0, num_controls=self._q,
                                 num_psi=self.psi_owner.size, num_enabled=self.switchable.size,
                                 num_extra=len(self.extra_names),
@@ -435,7 +540,8 @@ class PlantRows:
         psi, extra = [np.nan] * self.psi_owner.size, []
         w = np.zeros((nb, self._model.num_velocities)) if self._errors else None
         mu, cones, mass = np.zeros(nb if self._errors else 0), [], np.zeros(0)
-        k = np.asarray(k, dtype=float).tolist()  # floats: the class-K jets' fastest arguments
+        k_values = np.asarray(k, dtype=float)
+        k = k_values.tolist()  # floats: the class-K jets' fastest arguments
         with np.errstate(all="ignore"):
             try:
                 state = self._state(x, t, theta, inputs)
@@ -456,7 +562,7 @@ class PlantRows:
                     if w is not None:
                         w[i] = w_i
                 if self._errors:
-                    mu, cones, mass = self._model_error(state, w)
+                    mu, cones, mass = self._model_error(state, w, psi, k_values)
                     c -= mu  # the robust row: a . u + c - mu (- the cones' part) >= 0
             except (OverflowError, ZeroDivisionError):  # no finite row: NON_FINITE
                 a[:], c[:] = np.nan, np.nan
@@ -471,9 +577,10 @@ class PlantRows:
                                      cones=np.concatenate([np.ravel(v) for v in cones])
                                      if cones else (), mass=mass)
 
-    def _model_error(self, state, w):
+    def _model_error(self, state, w, psi, k):
         """(mu, cone data, mass terms): each row's margin that does not depend on u, the
-        cones', and a point mass's terms (k, G, g0 flat; none if no point mass)."""
+        cones', and a point mass's terms (k, G, g0 flat; none if no point mass). w, psi, k:
+        the rows' d psi_{m-1} / dv, psi (a list) and class-K parameters (an array)."""
         mu = np.zeros(self._nb)
         coefs, cones, mass = [], [], np.zeros(0)
         for error, frame in self._errors:
@@ -486,7 +593,11 @@ class PlantRows:
                 wMinv = state.solve_mass(w.T).T
                 mu += np.abs(wMinv) @ estimate[nv:] - wMinv @ estimate[:nv]
             elif isinstance(error, SampledDataError):
-                mu += sampled_data_margin(state, error, self._lipschitz[id(error)])
+                H = self._curvature.get(id(error))
+                slopes = None if H is None else (
+                    self._velocity_slopes(state, w, psi, k), H, state.velocity_slopes()[2])
+                mu += sampled_data_margin(state, error, self._lipschitz[id(error)], slopes,
+                                          self._motion[id(error)])
             elif self._mass:
                 mass = np.concatenate([np.ravel(v) for v in
                                        payload_mass_terms(state, error, frame, w)])
@@ -520,41 +631,115 @@ class PlantRows:
                 center, box = center + estimate[:nv], box + estimate[nv:]
         return center, box, ball
 
+    def _velocity_slopes(self, state, w, psi, k):
+        """`PlantHOCBF.velocity_slopes` of every row at a PlantState (rows x nv; NaN rows:
+        a barrier without them), from the rows' w, psi (flat list) and k (flat array)."""
+        drift, _, h = state.velocity_slopes()
+        G = np.full(w.shape, np.nan)
+        rows, k_at, psi_at = self._power_slopes
+        if rows.size:  # eq. (18)'s c: J_b vdot_0, alpha_1'(b) bdot, alpha_2(psi_1) in each v_j
+            kk, pp, W = np.take(k, k_at), np.take(psi, psi_at), w.take(rows, axis=0)
+            p2, q2, psi1 = kk[:, 2:3], kk[:, 3:4], pp[:, 1:2]
+            alpha2 = p2 * W if not (q2 != 1.0).any() else (
+                power_arrays(psi1 + h * W, p2, q2) - power_arrays(psi1, p2, q2)) / h
+            G[rows] = W @ drift + power_jet_arrays(pp[:, 0], kk[:, 0], kk[:, 1])[1][:, None] * W
+            G[rows] += alpha2
+        for i, bias_slopes in self._bias_slopes:  # Jdot_b v + kappa_t
+            G[i] += bias_slopes(state)
+        for i in self._general_slopes:
+            G[i] = self._hocbfs[i].velocity_slopes(state, k[self._slices[i]],
+                                                   psi[self._psi_slices[i]], w[i])
+        return G
+
+    def _curvature_of(self, error):
+        """H (rows x nv x nv): the largest |d^2 c / dv_i dv_j| of each row at the
+        SampledDataError's sampled states (as `_lipschitz_of`'s), times its safety: the
+        differences of `_velocity_slopes` in each v_j (exact where c is a quadratic in v)."""
+        model, nb = self._model, self._nb
+        nq, nv = model.num_positions, model.num_velocities
+        if error.curvature is not None:
+            return np.array([_nonnegative(value, f"curvature[{name!r}]", nv * nv).reshape(nv, nv)
+                             for name, value in self._per_row(error.curvature, "curvature")])
+        k = np.concatenate([h.class_k_defaults for h in self._hocbfs])
+        H = np.zeros((nb, nv, nv))
+        for x, _ in self._sampled_states(error):
+            slopes: list[np.ndarray] = []
+            for j in range(-1, nv):
+                xs = x.copy()
+                step = 1e-3 * max(1.0, abs(x[nq + j])) if j >= 0 else 0.0
+                if j >= 0:
+                    xs[nq + j] += step
+                state = model.state_at(xs)
+                rows = [h.row_at(state, k[self._slices[i]]) for i, h in enumerate(self._hocbfs)]
+                w = np.array([np.zeros(nv) if r is None else r[3] for r in rows])
+                psi = [np.nan] * self.psi_owner.size
+                for i, r in enumerate(rows):
+                    if r is not None:
+                        psi[self._psi_slices[i]] = r[0]
+                G = self._velocity_slopes(state, w, psi, k)
+                slopes.append(G if j < 0 else (G - slopes[0]) / step)
+            second = np.abs(np.nan_to_num(np.stack(slopes[1:], axis=2)))  # rows x nv x nv
+            H = np.fmax(H, np.fmax(second, second.transpose(0, 2, 1)))
+        return H * error.safety
+
+    def curvature(self, error):
+        """H, rows x nv x nv: the bound on each row's `|d^2 c / dv^2|` of a SampledDataError
+        of this source with velocity_slopes="state" (stated, or as estimated here)."""
+        return self._curvature[id(error)]
+
     def lipschitz(self, error):
         """(L_q, L_v), rows x nq and rows x nv, the rows' Lipschitz constants of a
         SampledDataError of this source (stated, or as estimated here)."""
         return self._lipschitz[id(error)]
+
+    def _per_row(self, stated, label):
+        """[(name, value)] of a SampledDataError's per-HOCBF dict, in row order (a
+        ValueError for a name that is not a row's, or a row without one)."""
+        names = [h.name for h in self._hocbfs]
+        unknown = set(stated) - set(names)
+        if unknown:
+            raise ValueError(f"SampledDataError {label} names {sorted(unknown)}, which "
+                             f"are not HOCBFs of the filter: {names}")
+        missing = [name for name in names if name not in stated]
+        if missing:
+            raise ValueError(f"SampledDataError {label} has no entry for {missing[0]!r}")
+        return [(name, stated[name]) for name in names]
+
+    def _sampled_states(self, error):
+        """A SampledDataError's seeded states and control jitters [(x, jitter)]: q inside
+        the joint limits (within +-pi), v inside the velocity limits and +-3, the jitter
+        within control_fraction of the bound."""
+        model = self._model
+        if model.actuation_parameters:
+            raise ValueError(f"SampledDataError estimates its constants at sampled states, "
+                             f"and the actuation of the model {model.name!r} reads the run-time "
+                             f"parameters {list(model.actuation_parameters)}: state lipschitz= "
+                             "(and curvature=) instead")
+        plant = model.plant
+        low = np.clip(plant.GetPositionLowerLimits()[model._positions], -np.pi, np.pi)
+        high = np.clip(plant.GetPositionUpperLimits()[model._positions], -np.pi, np.pi)
+        speed = np.minimum(plant.GetVelocityUpperLimits()[model._velocities], 3.0)
+        spread = error.control_fraction * np.maximum(np.abs(model.u_min), np.abs(model.u_max))
+        rng = np.random.default_rng(error.seed)
+        return [(np.concatenate([rng.uniform(low, high), rng.uniform(-speed, speed)]),
+                 rng.uniform(-spread, spread)) for _ in range(int(error.samples))]
 
     def _lipschitz_of(self, error):
         """(L_q, L_v) of every row for a SampledDataError: stated, or estimated (see robust)."""
         model, nb = self._model, self._nb
         nq, nv = model.num_positions, model.num_velocities
         if error.lipschitz is not None:
-            names = [h.name for h in self._hocbfs]
-            unknown = set(error.lipschitz) - set(names)
-            if unknown:
-                raise ValueError(f"SampledDataError lipschitz names {sorted(unknown)}, which "
-                                 f"are not HOCBFs of the filter: {names}")
             L_q, L_v = np.zeros((nb, nq)), np.zeros((nb, nv))
-            for i, name in enumerate(names):
-                if name not in error.lipschitz:
-                    raise ValueError(f"SampledDataError lipschitz has no entry for {name!r}")
-                L_q[i] = _nonnegative(error.lipschitz[name][0], f"lipschitz[{name!r}][0]", nq)
-                L_v[i] = _nonnegative(error.lipschitz[name][1], f"lipschitz[{name!r}][1]", nv)
+            for i, (name, value) in enumerate(self._per_row(error.lipschitz, "lipschitz")):
+                L_q[i] = _nonnegative(value[0], f"lipschitz[{name!r}][0]", nq)
+                L_v[i] = _nonnegative(value[1], f"lipschitz[{name!r}][1]", nv)
             return L_q, L_v
-        plant = model.plant
         k = np.concatenate([h.class_k_defaults for h in self._hocbfs])
-        low = np.clip(plant.GetPositionLowerLimits()[model._positions], -np.pi, np.pi)
-        high = np.clip(plant.GetPositionUpperLimits()[model._positions], -np.pi, np.pi)
-        speed = np.minimum(plant.GetVelocityUpperLimits()[model._velocities], 3.0)
-        rng = np.random.default_rng(error.seed)
         L = np.zeros((nb, nq + nv))
-        spread = error.control_fraction * np.maximum(np.abs(model.u_min), np.abs(model.u_max))
-        for _ in range(int(error.samples)):
-            x = np.concatenate([rng.uniform(low, high), rng.uniform(-speed, speed)])
+        for x, jitter in self._sampled_states(error):
             state = model.state_at(x)  # u: what holds the arm up at x, +- a fraction of the bound
             held = np.linalg.lstsq(state.Minv_B, -state.vdot_drift, rcond=None)[0]
-            u = np.clip(held + rng.uniform(-spread, spread), model.u_min, model.u_max)
+            u = np.clip(held + jitter, model.u_min, model.u_max)
             for j in range(x.size):
                 step = 1e-6 * max(1.0, abs(x[j]))
                 values = []
@@ -590,6 +775,11 @@ def _numeric_errors(model, errors):
             raise ValueError(f"SampledDataError needs qdot = v and finite control bounds; the "
                              f"model {model.name!r} has bounds {model.u_min.tolist()} .. "
                              f"{model.u_max.tolist()}")
+        if (isinstance(error, SampledDataError) and error.velocity_slopes == "state"
+                and model._state_type._solve_dynamics is not PlantState._solve_dynamics):
+            raise ValueError(f"SampledDataError velocity_slopes='state' sweeps the plant's own "
+                             f"forces in v; the model {model.name!r} adds its own "
+                             f"({model._state_type.__name__}): use 'lipschitz'")
         if isinstance(error, PayloadError):
             frame = error.frame
             if isinstance(frame, str):

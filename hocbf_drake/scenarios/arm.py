@@ -152,6 +152,8 @@ class ArmConfig:
             ("velocity" or "positions": the latter needs time_step and dt
             on one clock, binary fractions such as 2^-10 and 5 2^-10 s; see
             scenarios.robust_campaign).
+        velocity_slopes: the sampled-data margin's v part, SampledDataError's
+            ("state": each row's own slopes; "lipschitz": L_v . dv).
         observer_gain, observer_rate: the MomentumObserver's largest K_O
             (1/s; per joint it takes the gain that makes its bound least
             under the velocity noise, `bound_optimal_gains`, if smaller) and
@@ -197,6 +199,7 @@ class ArmConfig:
     observer_momentum: str = "velocity"
     observer_gain: float = 50.0
     observer_rate: float = 3.0
+    velocity_slopes: str = "state"
 
     def __post_init__(self):
         if self.filter not in FILTERS:
@@ -210,6 +213,9 @@ class ArmConfig:
             raise ValueError(f"ArmConfig.damping_scale={self.damping_scale!r} must be >= 0")
         if self.delay_steps not in (0, 1):
             raise ValueError(f"ArmConfig.delay_steps={self.delay_steps!r} must be 0 or 1")
+        if self.velocity_slopes not in ("lipschitz", "state"):
+            raise ValueError(f"ArmConfig.velocity_slopes={self.velocity_slopes!r} must be "
+                             "'lipschitz' or 'state'")
 
 
 def add_obstacles(plant, config):
@@ -249,10 +255,13 @@ def model_errors(config, control_plant):
         return []
     accelerations = None if config.acceleration_bound is None else (
         config.acceleration_bound * control_plant.GetAccelerationUpperLimits())
+    state = config.velocity_slopes == "state"
     sampled = [SampledDataError(period=config.dt, delay_steps=config.delay_steps,
                                 velocity_error=config.velocity_noise,
                                 acceleration_bound=accelerations,
-                                lipschitz=_lipschitz(_rows_key(config)))
+                                lipschitz=_lipschitz(_rows_key(config)),
+                                velocity_slopes=config.velocity_slopes,
+                                curvature=_curvature(_rows_key(config)) if state else None)
                ] if config.sampled_data else []
     if config.filter == "estimator":
         return sampled  # the payload and friction come from the observer
@@ -274,20 +283,36 @@ def _rows_key(config):
             config.p2)
 
 
-@functools.lru_cache(maxsize=8)
-def _lipschitz(key):
-    """The SampledDataError estimate of the rows' Lipschitz constants, once per process."""
+def _estimates(key, estimate):
+    """(the row source, the HOCBFs) of a SampledDataError `estimate` on the rows of `key`."""
     model, known, centre, dt, table_z, wall_y, band, margin, p1, p2 = key
     config = ArmConfig(model=model, payload_known=known, payload_com_center=centre, dt=dt,
                        table_z=table_z, wall_y=wall_y, joint_band=band, margin=margin, p1=p1,
                        p2=p2)
     mb = MultibodyModel(plant=control_plant(config))
     hocbfs = arm_hocbfs(mb, config)
-    estimate = SampledDataError(period=dt)
     model = mb.model
     assert isinstance(model, PlantModel)  # the numeric route, MultibodyModel's default
-    L_q, L_v = model.row_source(hocbfs, [], model_error=[estimate]).lipschitz(estimate)
+    return model.row_source(hocbfs, [], model_error=[estimate]), hocbfs
+
+
+@functools.lru_cache(maxsize=8)
+def _lipschitz(key):
+    """The SampledDataError estimate of the rows' Lipschitz constants, once per process."""
+    estimate = SampledDataError(period=key[3])
+    source, hocbfs = _estimates(key, estimate)
+    L_q, L_v = source.lipschitz(estimate)
     return {h.name: (L_q[i], L_v[i]) for i, h in enumerate(hocbfs)}
+
+
+@functools.lru_cache(maxsize=8)
+def _curvature(key):
+    """The SampledDataError estimate of the rows' curvature in v, once per process."""
+    estimate = SampledDataError(period=key[3], velocity_slopes="state",
+                                lipschitz=_lipschitz(key))
+    source, hocbfs = _estimates(key, estimate)
+    H = source.curvature(estimate)
+    return {h.name: H[i] for i, h in enumerate(hocbfs)}
 
 
 def _observer(config, mb):
