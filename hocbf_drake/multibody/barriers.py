@@ -74,7 +74,7 @@ class PlantHOCBF:
                  switchable: bool = False,
                  extra: tuple[Sequence[str], Callable[[PlantState], Sequence[float]]] | None = None,
                  value: Callable[[PlantState], float | None] | None = None,
-                 bias_slopes: Callable[[PlantState], np.ndarray] | None = None):
+                 bias_slopes: Callable[[PlantState], np.ndarray] | int | None = None):
         self.model = model
         self.name = name
         self.relative_degree = relative_degree
