@@ -57,7 +57,7 @@ The forms here:
   estimated with L (for linear class-K functions c is a quadratic in v: H
   depends on q alone). g comes from one-sided differences of c in each v_j
   (`PlantHOCBF.velocity_slopes`: the plant's forces and bias accelerations
-  swept, `PlantState.velocity_slopes`), within `h_j H_jj / 2`, which is
+  swept, `PlantState.velocity_sweep`), within `h_j H_jj / 2`, which is
   added. Rows whose barrier gives no slopes keep `L_v . dv`.
   It plays the part the symbolic route's
   interval margin (hocbf_drake.intersample) plays there: that one encloses

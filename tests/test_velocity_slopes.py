@@ -73,7 +73,7 @@ def test_the_rows_slopes_in_v_equal_central_differences_of_the_rows(arm):
     assert len(rows) == len(hocbfs) - 1
     for x in states(plant, 6, seed=21):
         G, state = slopes_at(source, mb.model, hocbfs, x)
-        h = state.velocity_slopes()[2]
+        h = state.velocity_sweep()[2]
         C, second = np.empty_like(G), np.empty_like(G)
         c0 = c_of(mb, hocbfs, x)
         for j in range(7):
@@ -145,7 +145,7 @@ def test_the_state_margin_covers_every_sampled_velocity_error_and_is_nearly_atta
     for x in states(plant, 2, seed=22):
         margin = rows_with(mb, hocbfs, [error], x).model_error
         _, state = slopes_at(source, mb.model, hocbfs, x)
-        h = state.velocity_slopes()[2]
+        h = state.velocity_sweep()[2]
         c0 = c_of(mb, hocbfs, x)
         draws = np.vstack([rng.uniform(-1.0, 1.0, (2000, 7)), vertices]) * dv
         falls = np.array([c0 - c_of(mb, hocbfs, np.concatenate([x[:7], x[7:] + d]))

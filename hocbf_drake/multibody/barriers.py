@@ -58,7 +58,7 @@ class PlantHOCBF:
             cheaper than `kinematics` (the logs' b at every step); default
             the first entry of `kinematics`.
         bias_slopes: `fn(state) ->` the one-sided differences of `Jdot_b v +
-            kappa_t` in each v_j with the steps of `PlantState.velocity_slopes`
+            kappa_t` in each v_j with the steps of `PlantState.velocity_sweep`
             (nv values; `PlantState.point_slopes` gives a point's), of a
             relative degree 2 barrier; 0 where `Jdot_b v + kappa_t` does not
             depend on v (a joint's limit); or None: then the row has no
@@ -237,7 +237,7 @@ class PlantHOCBF:
     def velocity_slopes(self, state: PlantState, k: Vector, psi: Sequence[float],
                         w: np.ndarray) -> np.ndarray | None:
         """The one-sided differences of the row's c in each v_j (nv) at a PlantState, with
-        the steps h of `PlantState.velocity_slopes`, from its `row_at`'s psi and w = J_b;
+        the steps h of `PlantState.velocity_sweep`, from its `row_at`'s psi and w = J_b;
         None without bias_slopes (and at relative degree 1).
 
         The row's a = J_b M^-1 B does not depend on v. By eq. (18) c = J_b vdot_0 + Jdot_b
@@ -251,7 +251,7 @@ class PlantHOCBF:
             return None
         o = self._offsets
         b, psi1 = psi
-        drift, _, h = state.velocity_slopes()
+        drift, _, h = state.velocity_sweep()
         _, dalpha1 = self._jets[0](b, *k[o[0]:o[1]])
         k2 = k[o[1]:o[2]]
         (alpha2,) = self._jets[1](psi1, *k2)

@@ -474,7 +474,7 @@ class MultibodyModel:
             Jv = J @ state.v
             if path is not None:
                 Jv = Jv - path.EvalDerivative(state.t, 1).reshape(3)
-            h = state.velocity_slopes()[2]
+            h = state.velocity_sweep()[2]
             return (2.0 * d @ state.point_slopes(frame, key) + 4.0 * Jv @ J
                     + 2.0 * h * np.einsum("ij,ij->j", J, J))
 

@@ -276,7 +276,7 @@ class PlantState:
         self._tau = None  # tau_g + tau_other - C v, beside _dynamics
         self._points = {}
         self._point_frames = {}  # per point: (frame, p_FQ as an array)
-        self._slopes = None  # velocity_slopes' sweep
+        self._slopes = None  # velocity_sweep's (computed on first use)
 
     def mass_and_forces(self):
         """(M, tau_g + tau_other - C v) of the model's velocities at this state."""
@@ -340,10 +340,10 @@ class PlantState:
         plant, context = model.plant, self.context()
         return plant.MapVelocityToQDot(context, plant.GetVelocities(context))[model._positions]
 
-    #: velocity_slopes' step in v_j, times max(1, |v_j|)
+    #: velocity_sweep's step in v_j, times max(1, |v_j|)
     SLOPE_STEP = 1e-6
 
-    def velocity_slopes(self):
+    def velocity_sweep(self):
         """(d vdot_0 / dv, {point key: d (Jdot v) / dv}, h) at this x, from one sweep over v.
 
         Per velocity j the plant's forces and the bias accelerations of every
@@ -357,7 +357,7 @@ class PlantState:
         return self._slopes
 
     def _sweep(self):
-        """`velocity_slopes`, computed (the context's v restored after)."""
+        """`velocity_sweep`, computed (the context's v restored after)."""
         model, plant = self.model, self.model.plant
         M = self._dynamics[2] if self._dynamics is not None else self._solve_dynamics()[2]
         tau0, context, world = self._tau, self.context(), plant.world_frame()
@@ -430,10 +430,10 @@ class PlantState:
         return self._points[key]
 
     def point_slopes(self, frame, p_FQ):
-        """The one-sided differences of Jdot_WQ v in each v_j (3 x nv; `velocity_slopes`)
+        """The one-sided differences of Jdot_WQ v in each v_j (3 x nv; `velocity_sweep`)
         of a point Q fixed in a frame."""
         self.point(frame, p_FQ)
-        return self.velocity_slopes()[1][(int(frame.index()), p_FQ)]
+        return self.velocity_sweep()[1][(int(frame.index()), p_FQ)]
 
 
 class PlantRows:
@@ -595,7 +595,7 @@ class PlantRows:
             elif isinstance(error, SampledDataError):
                 H = self._curvature.get(id(error))
                 slopes = None if H is None else (
-                    self._velocity_slopes(state, w, psi, k), H, state.velocity_slopes()[2])
+                    self._velocity_slopes(state, w, psi, k), H, state.velocity_sweep()[2])
                 mu += sampled_data_margin(state, error, self._lipschitz[id(error)], slopes,
                                           self._motion[id(error)])
             elif self._mass:
@@ -634,7 +634,7 @@ class PlantRows:
     def _velocity_slopes(self, state, w, psi, k):
         """`PlantHOCBF.velocity_slopes` of every row at a PlantState (rows x nv; NaN rows:
         a barrier without them), from the rows' w, psi (flat list) and k (flat array)."""
-        drift, _, h = state.velocity_slopes()
+        drift, _, h = state.velocity_sweep()
         G = np.full(w.shape, np.nan)
         rows, k_at, psi_at = self._power_slopes
         if rows.size:  # eq. (18)'s c: J_b vdot_0, alpha_1'(b) bdot, alpha_2(psi_1) in each v_j
