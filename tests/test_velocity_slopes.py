@@ -188,6 +188,29 @@ def test_a_stated_curvature_is_the_margin_s_second_order_term(arm):
     assert flat[6] == curved[6] == 0.0  # the velocity limit: L_v . dv with L_v = 0
 
 
+def test_without_velocity_error_or_acceleration_there_is_no_sweep_and_no_v_part(arm,
+                                                                                monkeypatch):
+    """dv = T a + e_v = 0 (no noise, acceleration_bound 0): the margin is L_q . dq alone, by
+    hand, and the state's velocities are not swept (what the update does not pay)."""
+    plant, mb, hocbfs = arm
+    names = [h.name for h in hocbfs]
+    L = {name: (np.full(7, 2.0 + i), np.full(7, 40.0)) for i, name in enumerate(names)}
+    error = SampledDataError(period=DT, acceleration_bound=0.0, lipschitz=L,
+                             velocity_slopes="state",
+                             curvature={name: np.ones((7, 7)) for name in names})
+    source = mb.model.row_source(hocbfs, [], model_error=[error])
+    x = states(plant, 1, seed=26)[0]
+    swept = []
+    original = PlantState.velocity_sweep
+    monkeypatch.setattr(PlantState, "velocity_sweep",
+                        lambda state: swept.append(state) or original(state))
+    k = np.concatenate([h.class_k_defaults for h in hocbfs])
+    margin = source(x, 0.0, np.zeros(0), k).model_error
+    assert swept == []
+    dq = DT * np.abs(x[7:])
+    np.testing.assert_allclose(margin, [L[name][0] @ dq for name in names], rtol=1e-12)
+
+
 def test_the_estimated_curvature_covers_the_rows_second_derivatives_elsewhere(arm):
     """Estimated from the default 48 states: |d^2 c / dv_i dv_j| by second central
     differences of the rows at 2 other states is within it (an estimate, checked out of its

@@ -593,11 +593,14 @@ class PlantRows:
                 wMinv = state.solve_mass(w.T).T
                 mu += np.abs(wMinv) @ estimate[nv:] - wMinv @ estimate[:nv]
             elif isinstance(error, SampledDataError):
-                H = self._curvature.get(id(error))
+                H, motion = self._curvature.get(id(error)), self._motion[id(error)]
+                if H is not None and motion[1] is not None and not (
+                        motion[0] * motion[1] + motion[3]).any():
+                    H = None  # dv = 0: no v part to take from the slopes
                 slopes = None if H is None else (
                     self._velocity_slopes(state, w, psi, k), H, state.velocity_sweep()[2])
                 mu += sampled_data_margin(state, error, self._lipschitz[id(error)], slopes,
-                                          self._motion[id(error)])
+                                          motion)
             elif self._mass:
                 mass = np.concatenate([np.ravel(v) for v in
                                        payload_mass_terms(state, error, frame, w)])
