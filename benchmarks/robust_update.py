@@ -8,7 +8,8 @@ plus a uniform +-60 N m within 0.95 of the effort limits (most rows then
 bind for some payload). The median update time (µs) with no model error, an additive
 torque box, the same with a viscous part, an estimate's port, a sampled-data
 margin (stated Lipschitz constants, as the scenario caches them; its v part
-from L_v, and from each row's own slopes in v at the state), a
+from L_v, and from each row's own slopes in v at the state), the two the
+campaign's estimator filter keeps (the estimate's port and that margin), a
 payload (the cone program: Clarabel), and a point mass of unknown mass at a
 known point (the exact rows: two rotated cones per row, Clarabel), each as
 a ratio to the nominal update
@@ -38,6 +39,7 @@ FORMS = {
     "estimate port": [EstimatedTorqueError()],
     "sampled data": "lipschitz",
     "sampled data, state slopes": "state",
+    "estimator filter": "estimator",
     "payload (cone program)": [PayloadError(scenario.PAYLOAD_FRAME, mass_max=5.0,
                                             com_lower=[-0.1, -0.1, 0.05],
                                             com_upper=[0.1, 0.1, 0.25], com_radius=0.1)],
@@ -73,7 +75,10 @@ def main(argv=None):
         nominals["pushes"].append(np.clip(held + rng.uniform(-60, 60, 7), -limit, limit))
     timers = {}
     for name, errors in FORMS.items():
-        if isinstance(errors, str):  # the sampled-data margin, its v part as named
+        if errors == "estimator":  # the campaign's: an estimate's port, the state's slopes
+            errors = [EstimatedTorqueError(), *scenario.model_errors(scenario.ArmConfig(
+                filter="estimator", velocity_noise=0.01, velocity_slopes="state"), plant)]
+        elif isinstance(errors, str):  # the sampled-data margin, its v part as named
             errors = scenario.model_errors(scenario.ArmConfig(
                 filter="estimator", velocity_noise=0.01, velocity_slopes=errors), plant)
         controller = HocbfClfController(model=mb.model, hocbfs=hocbfs, dt=config.dt,
