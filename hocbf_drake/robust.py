@@ -326,8 +326,8 @@ class SampledDataError:
         samples, seed, safety, control_fraction: that estimate's states, seed,
             factor (>= 1) and spread of controls (in (0, 1]).
         velocity_slopes: "lipschitz" (the v part of the margin `L_v . dv`)
-            or "state" (each row's own slopes in v at the sampled state, and
-            a bound on its curvature in v: see the module).
+            or "state" (each row's own slopes in v at the measured state x_k,
+            and a bound on its curvature in v: see the module).
         curvature: with velocity_slopes="state", {HOCBF name: nv x nv} bounds
             on `|d^2 c / dv_i dv_j|` of its row, or None: estimated when the
             controller is built, as the largest at the same sampled states
