@@ -513,6 +513,13 @@ class PlantRows:
         self._curvature = {id(error): self._curvature_of(error) for error, _ in self._errors
                            if isinstance(error, SampledDataError)
                            and error.velocity_slopes == "state"}
+        # the statements whose v part the sweep gives: not where dv = T a_max + e_v = 0 (no
+        # noise, acceleration_bound 0), whose v part is zero
+        self._swept = set()
+        for key in self._curvature:
+            T, a_max, _, e_v = self._motion[key]
+            if a_max is None or (T * a_max + e_v).any():
+                self._swept.add(key)
         self.layout = RowLayout(num_barriers=self._nb, num_clfs=0, num_controls=self._q,
                                 num_psi=self.psi_owner.size, num_enabled=self.switchable.size,
                                 num_extra=len(self.extra_names),
@@ -593,14 +600,11 @@ class PlantRows:
                 wMinv = state.solve_mass(w.T).T
                 mu += np.abs(wMinv) @ estimate[nv:] - wMinv @ estimate[:nv]
             elif isinstance(error, SampledDataError):
-                H, motion = self._curvature.get(id(error)), self._motion[id(error)]
-                if H is not None and motion[1] is not None and not (
-                        motion[0] * motion[1] + motion[3]).any():
-                    H = None  # dv = 0: no v part to take from the slopes
-                slopes = None if H is None else (
-                    self._velocity_slopes(state, w, psi, k), H, state.velocity_sweep()[2])
-                mu += sampled_data_margin(state, error, self._lipschitz[id(error)], slopes,
-                                          motion)
+                key = id(error)
+                slopes = (self._velocity_slopes(state, w, psi, k), self._curvature[key],
+                          state.velocity_sweep()[2]) if key in self._swept else None
+                mu += sampled_data_margin(state, error, self._lipschitz[key], slopes,
+                                          self._motion[key])
             elif self._mass:
                 mass = np.concatenate([np.ravel(v) for v in
                                        payload_mass_terms(state, error, frame, w)])
