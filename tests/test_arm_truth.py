@@ -83,7 +83,9 @@ def test_under_velocity_noise_the_estimators_bound_is_many_times_its_true_error(
     """benchmarks/noise_cost.py's finding, on a short run: with +-0.01 rad/s of velocity noise
     and an unknown 1.5 kg payload, the observer's bound holds at every step, and on the
     shoulder and elbow joints (1-4) its median is more than 5x the median of the error it
-    truly makes; without noise the bound there is under a third of it."""
+    truly makes; without noise the bound there is under 0.4 of it (0.28 to 0.34 since the
+    bound covers the period the control chosen with it acts in, `MomentumObserver(horizon=)`;
+    0.24 to 0.29 before)."""
     noisy = dataclasses.replace(SHORT, filter="estimator", payload_mass=1.5,
                                 payload_mass_max=3.0, velocity_noise=0.01, noise_seed=3,
                                 duration=1.0)
@@ -97,7 +99,7 @@ def test_under_velocity_noise_the_estimators_bound_is_many_times_its_true_error(
         medians[name] = np.median(bound, axis=0)[:4], np.median(error, axis=0)[:4]
     bound, error = medians["noisy"]
     assert (bound > 5.0 * error).all(), (bound, error)
-    assert (3.0 * medians["clean"][0] < bound).all(), medians
+    assert (2.5 * medians["clean"][0] < bound).all(), medians
 
 
 def test_the_estimate_from_the_positions_holds_on_one_clock_and_fails_on_two():
@@ -124,13 +126,15 @@ def test_the_estimate_from_the_positions_holds_on_one_clock_and_fails_on_two():
     assert check["estimate_bound_failures"] > 10 and check["estimate_bound_slack"] < -1.0
 
 
-def test_the_campaigns_gain_cap_carries_the_estimate_over_the_first_control_and_no_more():
+def test_the_campaigns_gain_cap_costs_the_bound_a_seventh_and_uncapped_it_holds_too():
     """The robust campaign's noisy, delayed case (its estimator: the momentum from the
-    positions, K_O at most 200 1/s): the bound holds at every plant step; uncapped (K_O =
-    inf, the one-period estimate, what `bound_optimal_gains` gives with no noise in the
-    momentum) it fails only in the first periods, the first control's jump from rest; what
-    the cap costs afterwards is its bound, 1.29 to 1.30 times the uncapped one's (median
-    per joint, t > 0.1 s)."""
+    positions, K_O at most 200 1/s): the bound holds at every plant step, capped and
+    uncapped (K_O = inf, the one-period estimate, what `bound_optimal_gains` gives with no
+    noise in the momentum); the cap costs its bound 1.14 times the uncapped one's (median
+    per joint, t > 0.1 s). Before the bound covered the period the control chosen with it
+    acts in (`MomentumObserver(horizon=)`), the uncapped bound failed here in the first
+    periods, the first control's jump from rest. The campaign still caps K_O: uncapped,
+    the bound fails in 108 of its 176 seed-0 runs, by up to 21 N m."""
     from hocbf_drake.scenarios.robust_campaign import OBSERVERS, draw_cases
 
     case = draw_cases(4)[3]  # 0+[0,4] kg, a one-period delay, +-0.01 rad/s of noise
@@ -143,9 +147,8 @@ def test_the_campaigns_gain_cap_carries_the_estimate_over_the_first_control_and_
     assert (np.abs(tau - r) <= bound).all()
     result, parts, _ = run(dataclasses.replace(capped, observer_gain=np.inf),
                            nominal_margins=False)
-    t_inf, tau, r, bound_inf = estimate_steps(result, parts)
-    failed = (np.abs(tau - r) > bound_inf).any(axis=1)
-    assert failed.sum() >= 3 and t_inf[failed].max() < 4 * capped.dt  # measured 5, to 0.0146 s
+    _, tau, r, bound_inf = estimate_steps(result, parts)
+    assert (np.abs(tau - r) <= bound_inf).all()  # measured: least slack 0.45 N m
     later = t > 0.1
     cost = np.median(bound[later], axis=0) / np.median(bound_inf[later], axis=0)
-    assert ((cost > 1.2) & (cost < 1.4)).all()
+    assert ((cost > 1.1) & (cost < 1.2)).all()

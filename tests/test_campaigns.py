@@ -382,6 +382,28 @@ def test_the_robust_campaign_runs_through_the_api_with_the_examples_numbers(tmp_
                                             "robust_campaign.png"}
 
 
+def test_the_robust_campaign_s_payload_scale_takes_the_unknown_payload_out_and_keeps_the_rest(
+        tmp_path):
+    """payload_scale scales the simulated arm's unknown payload and keeps every other
+    field of each draw; 0 gives the payload-free runs, through the campaign too."""
+    from hocbf_drake.scenarios.robust_campaign import draw_cases
+
+    drawn, free, half = (draw_cases(16, payload_scale=s) for s in (1.0, 0.0, 0.5))
+    assert all(c.payload_mass == 0.0 for c in free)
+    assert max(c.payload_mass for c in drawn) > 2.0
+    for a, b, c in zip(drawn, free, half, strict=True):
+        assert replace(b, payload_mass=a.payload_mass) == a
+        assert c.payload_mass == 0.5 * a.payload_mass
+    for bad in (-0.1, 1.5, float("nan")):
+        with pytest.raises(ValueError, match=r"payload_scale=.* must be in \[0, 1\]"):
+            draw_cases(2, payload_scale=bad)
+    robust = get_campaign("robust")
+    assert robust.parameters["payload_scale"] == 1.0
+    done = run_campaign(robust, runs=1, parameters={"duration": 0.1, "payload_scale": 0},
+                        executor=SerialExecutor(), out=tmp_path, progress=False)
+    assert done.records[0]["case"]["payload_mass"] == 0.0 < drawn[0].payload_mass
+
+
 def _worker_environment():
     return {k: os.environ.get(k) for k in WORKER_ENVIRONMENT}
 

@@ -94,6 +94,7 @@ def test_estimator_estimates_the_payloads_torque_within_its_bound():
     bench.run(1.0 - 0.005)
     proxy = bench.proxy
     estimator = proxy.parts.estimator
+    assert estimator.horizon == config.period  # the rows read the status before's estimate
     used = estimator.get_estimate_output_port().Eval(proxy._estimator[0]).copy()
     bench.run(0.005)  # one more tick: its rows take `used`, then the estimator steps
     x = _still_state(bench)

@@ -39,9 +39,10 @@ def parsed_plant(url, *, shoulder_actuator=False, configure=None):
     return plant
 
 
-def chain_plant(links):
-    """A planar chain of `links` actuated revolute joints, built in code."""
-    plant = MultibodyPlant(time_step=0.0)
+def chain_plant(links, time_step=0.0):
+    """A planar chain of `links` actuated revolute joints, built in code (continuous, or
+    discrete of `time_step`)."""
+    plant = MultibodyPlant(time_step=time_step)
     parent = plant.world_body()
     for i in range(links):
         inertia = RotationalInertia(0.1 + 0.01 * i, 0.1 + 0.02 * i, 0.08)

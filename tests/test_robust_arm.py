@@ -15,7 +15,13 @@ from pydrake.multibody.tree import (
 )
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput, ZeroOrderHold
+from pydrake.systems.primitives import (
+    ConstantVectorSource,
+    LogVectorOutput,
+    TrajectorySource,
+    ZeroOrderHold,
+)
+from pydrake.trajectories import PiecewisePolynomial
 
 from hocbf_drake import ClassK, MultibodyModel
 from hocbf_drake.diagrams import add_safety_filter
@@ -326,6 +332,67 @@ def test_each_joint_converges_at_its_own_gain():
         observed_constant_torque([20.0, 200.0])
 
 
+def observed_ramp(rho, horizons, *, duration=0.3, period=0.005):
+    """The iiwa under gravity compensation and an external torque rising at rho (N m/s) on
+    every joint from 1 N m, one MomentumObserver (K_O 50 1/s) per horizon (s): (t,
+    tau(t) as a function, {H: (r, E) per sample}). The sample at t is what a filter
+    updating at t reads: the observer's output before its own update at t."""
+    builder = DiagramBuilder()
+    plant = builder.AddSystem(iiwa14_control_plant())
+    mb = MultibodyModel(plant=iiwa14_control_plant())
+    start, slope = np.full(7, 1.0), np.full(7, rho)
+    ramp = PiecewisePolynomial.FirstOrderHold(
+        [0.0, 2.0 * duration], np.column_stack([start, start + slope * 2.0 * duration]))
+    builder.Connect(builder.AddSystem(TrajectorySource(ramp)).get_output_port(),
+                    plant.get_applied_generalized_force_input_port())
+    q0 = np.array([0.0, 0.6, 0.0, -1.6, 0.0, 1.0, 0.0])
+    u = -plant.CalcGravityGeneralizedForces(_at(plant, np.concatenate([q0, np.zeros(7)])))
+    source = builder.AddSystem(ConstantVectorSource(u))
+    builder.Connect(source.get_output_port(), plant.get_actuation_input_port())
+    logs = {}
+    for H in horizons:
+        observer = builder.AddSystem(MomentumObserver(
+            model=mb.model, period=period, gain=50.0, rate_bound=rho, initial_bound=2.0,
+            quadrature_bound=1e-3, horizon=H))
+        builder.Connect(plant.get_state_output_port(), observer.get_state_input_port())
+        builder.Connect(source.get_output_port(), observer.get_applied_control_input_port())
+        logs[H] = LogVectorOutput(observer.get_estimate_output_port(), builder,
+                                  publish_period=period)
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    plant.SetPositions(plant.GetMyMutableContextFromRoot(simulator.get_mutable_context()), q0)
+    simulator.AdvanceTo(duration)
+    out = {}
+    for H, log in logs.items():
+        data = log.FindLog(simulator.get_context())
+        t, out[H] = data.sample_times(), (data.data()[:7].T, data.data()[7:].T)
+    return t, lambda time: start + slope * np.asarray(time)[:, None], out
+
+
+def test_a_horizon_covers_the_period_a_filter_acts_in_with_what_it_read():
+    """A torque error rising at exactly the stated rate (the observer's worst case). What
+    a filter reads at t (made at t - Delta) is tight at t, within the quadrature bound,
+    and its control acts until t + Delta, where the error is E + rho Delta: the bound of
+    horizon=0 fails there by nearly rho Delta (0.1 N m), and horizon=Delta states exactly
+    rho Delta more and holds."""
+    rho, period = 20.0, 0.005
+    t, tau, out = observed_ramp(rho, (0.0, period), period=period)
+    (r0, E0), (r1, E1) = out[0.0], out[period]
+    np.testing.assert_allclose(E1 - E0, rho * period, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(r1, r0)
+    k = t >= 0.1  # the estimate settled (K_O = 50 1/s)
+    now = np.abs(tau(t)[k] - r0[k]) - E0[k]  # horizon 0's own claim, at its period's end
+    assert now.max() <= 1e-12 and now.max() > -2e-3  # tight: the ramp is the worst
+    acting = np.abs(tau(t + period)[k] - r0[k])  # the end of the period the control acts in
+    assert np.all(acting <= E1[k] + 1e-12)
+    assert (acting - E0[k]).max() > rho * period - 2e-3  # horizon 0 falls short by ~0.1 N m
+    for bad in (-0.001, float("nan"), True, "1"):
+        with pytest.raises(ValueError, match=r"horizon=.* must be a finite number of seconds"):
+            MomentumObserver(model=MultibodyModel(plant=iiwa14_control_plant()).model,
+                             period=period, gain=50.0, rate_bound=rho, initial_bound=2.0,
+                             horizon=bad)
+
+
 def test_the_bound_optimal_gains_make_the_observers_steady_bound_least():
     """With velocity noise 0.01 rad/s and rate bounds 50 N m/s, the observer's own steady
     bound E (its output after 2 s) at the gains `bound_optimal_gains` gives is no larger, joint
@@ -391,6 +458,61 @@ def delayed_joint(predict):
     simulator.AdvanceTo(3.0)
     q = log.FindLog(simulator.get_context()).data()[0]
     return q, controller
+
+
+def test_add_safety_filter_fits_the_estimator_to_the_filter():
+    """The estimator's bound must cover until the control chosen with it stops acting:
+    (1 + actuation_delay) dt after its next period, plus a discrete plant's step; its
+    period must be dt (refused by name otherwise). With a delay it reads the control
+    through a one-period hold: at every sample what the plant got, the filter's control
+    of a period before (a changing nominal, so the two differ)."""
+    def built(horizon, *, delay=0, period=0.05, plant_step=0.0):
+        builder = DiagramBuilder()
+        plant = builder.AddSystem(chain_plant(1, time_step=plant_step))
+        mb = MultibodyModel(plant=chain_plant(1), u_min=-30.0, u_max=30.0)
+        (upper,) = mb.joint_limit_hocbfs("joint0", lower=-np.inf, upper=0.5,
+                                         class_k=[ClassK.linear(10.0), ClassK.linear(20.0)])
+        push = builder.AddSystem(TrajectorySource(PiecewisePolynomial.FirstOrderHold(
+            [0.0, 1.0], [[0.0, 20.0]])))
+        actuation = plant.get_actuation_input_port()
+        if delay:  # the plant gets each control a period late
+            hold = builder.AddSystem(ZeroOrderHold(0.05, 1))
+            builder.Connect(hold.get_output_port(), actuation)
+            actuation = hold.get_input_port()
+        observer = MomentumObserver(model=mb.model, period=period, gain=20.0, rate_bound=5.0,
+                                    initial_bound=5.0, horizon=horizon)
+        add_safety_filter(builder, model=mb.model, hocbfs=[upper], dt=0.05,
+                          plant_state_port=plant.get_state_output_port(),
+                          plant_actuation_port=actuation,
+                          nominal_control_port=push.get_output_port(), actuation_delay=delay,
+                          infeasibility_policy="hold", estimator=observer)
+        return builder, plant, observer
+
+    with pytest.raises(ValueError, match=r"horizon=0.0 s .* horizon=0.05\b"):
+        built(0.0)
+    with pytest.raises(ValueError, match=r"actuation_delay=1\) .* horizon=0.1\b"):
+        built(0.05, delay=1)
+    with pytest.raises(ValueError, match=r"a plant step of 0.001 s more: .* horizon=0.051"):
+        built(0.05, plant_step=0.001)
+    with pytest.raises(ValueError, match=r"the estimator's period 0.025 s is not the "
+                                         r"filter's dt=0.05 s"):
+        built(0.05, period=0.025)
+    builder, plant, observer = built(0.1, delay=1)
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    root = simulator.get_mutable_context()
+    got, read, filtered = [], [], []
+    controller = diagram.GetSubsystemByName("safety_filter")
+    for k in range(1, 12):
+        simulator.AdvanceTo(0.05 * k + 0.01)
+        got.append(plant.get_actuation_input_port().Eval(plant.GetMyContextFromRoot(root)))
+        read.append(observer.get_applied_control_input_port().Eval(
+            observer.GetMyContextFromRoot(root)))
+        filtered.append(controller.get_control_output_port().Eval(
+            controller.GetMyContextFromRoot(root)))
+    np.testing.assert_array_equal(read, got)
+    np.testing.assert_array_equal(np.array(read)[1:], np.array(filtered)[:-1])
+    assert np.abs(np.array(read) - np.array(filtered)).max() > 0.5
 
 
 def test_the_delay_predictor_keeps_a_joint_limit_the_delay_breaks():

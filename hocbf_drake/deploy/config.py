@@ -143,8 +143,10 @@ class Estimator:
     The rows take the estimate r and the bound E of its error
     (EstimatedTorqueError), which holds while `|d tau_ext / dt| <= rate_bound`
     and `|tau_ext| <= initial_bound` at the status it starts from (the
-    first good status, and the first after a gap in the statuses). Torque
-    modes only.
+    first good status, and the first after a gap in the statuses). A tick's
+    rows read the estimate made at the status before (the observer steps
+    after the tick), so its bound covers the period after the next
+    (`MomentumObserver(horizon=period)`). Torque modes only.
 
     Attributes:
         gain: K_O (1/s), > 0.

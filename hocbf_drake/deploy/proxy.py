@@ -206,10 +206,11 @@ def build_proxy(config: ProxyConfig, lcm: DrakeLcm) -> "ProxyParts":
     estimator = None
     if config.estimator is not None:  # its applied control: set by SafetyProxy (u_{k-1})
         e = config.estimator
+        # a tick's rows read the estimate of the status before: its bound covers this period
         estimator = builder.AddNamedSystem("estimator", MomentumObserver(
             model=model, period=config.period, gain=e.gain, rate_bound=e.rate_bound,
             initial_bound=e.initial_bound, velocity_noise_bound=e.velocity_noise_bound,
-            quadrature_bound=e.quadrature_bound))
+            quadrature_bound=e.quadrature_bound, horizon=config.period))
         builder.Connect(guard.get_state_output_port(), estimator.get_state_input_port())
         builder.Connect(estimator.get_estimate_output_port(),
                         safety.GetInputPort(errors[-1].port))

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder, InputPort, OutputPort
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink, ZeroOrderHold
@@ -90,7 +91,13 @@ def add_safety_filter(builder: DiagramBuilder, *, model: ModelBase, hocbfs: Sequ
         estimator: a MomentumObserver (hocbf_drake.systems) to add and wire:
             it reads the plant state and the filter's control, and the rows
             take its torque-error estimate and bound (an EstimatedTorqueError
-            joins `model_error`); or None.
+            joins `model_error`); or None. Its period must be dt, and its
+            bound must cover the time until the control chosen with it stops
+            acting: `horizon` >= (1 + actuation_delay) dt plus the plant's
+            step if it is a discrete MultibodyPlant (the filter reads the
+            estimate a period after it is made: Drake's simultaneous
+            updates). With `actuation_delay=1` it reads the control through
+            a one-period hold (what the plant got).
         **controller_kwargs: further HocbfClfController arguments (clfs,
             control_weight, infeasibility_policy, check_initial_state, solver,
             fallback, model_error, ...).
@@ -100,8 +107,9 @@ def add_safety_filter(builder: DiagramBuilder, *, model: ModelBase, hocbfs: Sequ
 
     Raises:
         ValueError: port sizes disagree with the model, the actuation input is
-            connected to something other than the nominal control, or no
-            nominal control is given and none is connected.
+            connected to something other than the nominal control, no
+            nominal control is given and none is connected, or an estimator
+            whose period or horizon does not fit the filter's.
     """
     if "use_nominal_control" in controller_kwargs:
         raise ValueError("a safety filter always uses its nominal control; do not pass "
@@ -140,6 +148,20 @@ def add_safety_filter(builder: DiagramBuilder, *, model: ModelBase, hocbfs: Sequ
     if estimator is not None:
         if not isinstance(estimator, MomentumObserver):
             raise ValueError(f"estimator={estimator!r} must be a MomentumObserver")
+        if estimator.period != dt:
+            raise ValueError(f"the estimator's period {estimator.period!r} s is not the "
+                             f"filter's dt={dt!r} s: its bound covers one of its own periods")
+        delay = controller_kwargs.get("actuation_delay", 0)
+        plant = plant_actuation_port.get_system()  # a discrete MultibodyPlant's step, or 0
+        step = plant.time_step() if isinstance(plant, MultibodyPlant) else 0.0
+        needed = (1 + delay) * dt + step
+        if estimator.horizon < needed - 1e-12:
+            raise ValueError(
+                f"the estimator's bound covers horizon={estimator.horizon!r} s after its next "
+                f"period, but the filter reads it a period after it is made and its control "
+                f"acts {1 + delay} period(s) after that (actuation_delay={delay!r}) and a "
+                f"plant step of {step!r} s more: construct the MomentumObserver with "
+                f"horizon={needed!r}")
         estimate = EstimatedTorqueError()
         controller_kwargs["model_error"] = [*as_model_errors(
             controller_kwargs.get("model_error")), estimate]
@@ -157,8 +179,12 @@ def add_safety_filter(builder: DiagramBuilder, *, model: ModelBase, hocbfs: Sequ
     if estimator is not None:
         builder.AddNamedSystem(f"{name}_estimator", estimator)
         builder.Connect(plant_state_port, estimator.get_state_input_port())
-        builder.Connect(controller.get_control_output_port(),
-                        estimator.get_applied_control_input_port())
+        applied = controller.get_control_output_port()
+        if delay:  # what the plant got: the control of the QP a period before
+            hold = builder.AddNamedSystem(f"{name}_applied_control", ZeroOrderHold(dt, q))
+            builder.Connect(applied, hold.get_input_port())
+            applied = hold.get_output_port()
+        builder.Connect(applied, estimator.get_applied_control_input_port())
         builder.Connect(estimator.get_estimate_output_port(),
                         controller.GetInputPort(estimate.port))
     return controller

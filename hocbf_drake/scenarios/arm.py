@@ -317,7 +317,9 @@ def _curvature(key):
 
 def _observer(config, mb):
     """The estimator filter's MomentumObserver: E_0 the payload set's largest static torque,
-    K_O per joint the bound-optimal gain at the first waypoint, at most observer_gain."""
+    K_O per joint the bound-optimal gain at the first waypoint, at most observer_gain, its
+    horizon what add_safety_filter requires (the control acts until 1 + delay periods and
+    a plant step after the estimate's next period)."""
     plant = mb.plant
     context = plant.CreateDefaultContext()
     plant.SetPositions(context, np.asarray(config.waypoints[0], dtype=float))
@@ -335,7 +337,9 @@ def _observer(config, mb):
         M, period=config.dt, rate_bound=rate, **noise))
     return MomentumObserver(model=mb.model, period=config.dt, gain=gains, rate_bound=rate,
                             initial_bound=initial, quadrature_bound=1e-2,
-                            momentum_from=config.observer_momentum, **noise)
+                            momentum_from=config.observer_momentum,
+                            horizon=(1 + config.delay_steps) * config.dt + config.time_step,
+                            **noise)
 
 
 def _add_point_mass(plant, instance, name, mass, position):
@@ -450,9 +454,6 @@ def build(config, *, filtered=True, meshcat=None, model_error=None):
         delay = builder.AddNamedSystem("actuation_delay", ZeroOrderHold(config.dt, 7))
         builder.Connect(source, delay.get_input_port())
         builder.Connect(delay.get_output_port(), actuation_port)
-        if observer is not None:  # the observer sees what the arm got
-            builder.Disconnect(source, observer.get_applied_control_input_port())
-            builder.Connect(delay.get_output_port(), observer.get_applied_control_input_port())
     if meshcat is not None:
         MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat)
     parts["diagram"] = builder.Build()
@@ -528,7 +529,7 @@ def torque_error(result, parts):
     end = min(float(result.t_fine[-1]), float(result.t[-1]) + config.dt + h)
     grid = np.arange(first, int(np.floor(end / h + 1e-6)) + 1) * h
     x = result.x_fine[np.searchsorted(result.t_fine, grid - 1e-9)]  # before the step's update
-    k = np.searchsorted(result.t, grid[:-1] - 1e-9, side="right") - 1 - config.delay_steps
+    k = _applied_qp(result, config, grid[:-1])
     u = np.where((k >= 0)[:, None], result.u[np.maximum(k, 0)], 0.0)
     tau = np.empty((grid.size - 1, 7))
     for n in range(grid.size - 1):
@@ -539,12 +540,23 @@ def torque_error(result, parts):
     return grid[:-1], tau
 
 
+def _applied_qp(result, config, t):
+    """The index of the QP whose control the arm applies over the plant step from each t
+    (the previous QP at a QP time: Drake's simultaneous discrete updates; `delay_steps`
+    more with a delay): -1 for the hold's initial output."""
+    return np.searchsorted(result.t, t - 1e-9, side="right") - 1 - config.delay_steps
+
+
 def estimate_steps(result, parts):
-    """The torque error at each plant step and the estimator's output for the period holding
-    it: (t, tau_ext from `torque_error`, r_k, E_k), each but t N x 7."""
+    """The torque error at each plant step and the estimator's output that the QP of the
+    control the arm applied there read: (t, tau_ext from `torque_error`, r, E), each but t
+    N x 7. That QP read the output of the observer's update a period before it (Drake's
+    simultaneous updates read the state before any of them): the per-step log's sample at
+    the QP's time, published before the updates at that time."""
     t, tau = torque_error(result, parts)
     t_estimate, estimate = parts["estimate"]
-    j = np.searchsorted(t_estimate, t + 1e-9, side="right") - 1
+    k = _applied_qp(result, parts["config"], t)
+    j = np.searchsorted(t_estimate, result.t[k] + 1e-9, side="right") - 1
     return t, tau, estimate[j, :7], estimate[j, 7:]
 
 

@@ -27,7 +27,9 @@ cap carries E_0 over the first periods, where the first control's jump from
 rest breaks the rate bound: with a delay the bound fails there for a few
 plant steps uncapped (in the 4 draws tried) and at 400 1/s (3 of 6).
 Every number of a record is computed from the run; `summarize` groups them
-by setting and filter.
+by setting and filter. The parameter `payload_scale` (1) scales the
+simulated arm's unknown payload, the rest of each draw kept: 0 gives the
+payload-free runs (the statements as drawn, the arm carrying none of it).
 
 The plant steps `TIME_STEP` = 2^-10 s and the filter samples every `DT` = 5
 TIME_STEP (binary fractions): with 1 ms and 5 ms the two event clocks drift
@@ -94,10 +96,14 @@ class RobustCase:
                          velocity_noise=self.velocity_noise, noise_seed=self.noise_seed)
 
 
-def draw_cases(count, *, seed=0):
-    """`count` cases, the settings in turn; case i from the generator seeded (seed, i)."""
+def draw_cases(count, *, seed=0, payload_scale=1.0):
+    """`count` cases, the settings in turn; case i from the generator seeded (seed, i), its
+    unknown payload's mass times payload_scale (in [0, 1]: inside the statement)."""
     if int(count) != count or count < 1:
         raise ValueError(f"count={count!r} must be a whole number >= 1")
+    if not 0.0 <= payload_scale <= 1.0:  # NaN too
+        raise ValueError(f"payload_scale={payload_scale!r} must be in [0, 1] (the unknown "
+                         "payload's fraction of its draw)")
     cases = []
     for i in range(int(count)):
         (known, width), delay, noise = SETTINGS[i % len(SETTINGS)]
@@ -106,7 +112,7 @@ def draw_cases(count, *, seed=0):
         offset = direction / np.linalg.norm(direction) * COM_RADIUS * rng.uniform() ** (1 / 3)
         cases.append(RobustCase(
             index=i, known=known, width=width, delay_steps=delay, velocity_noise=noise,
-            payload_mass=float(rng.uniform(0.0, width)),
+            payload_mass=float(payload_scale * rng.uniform(0.0, width)),
             payload_com=tuple((np.asarray(COM_CENTER) + offset).tolist()),
             damping_scale=float(rng.uniform(0.5, 2.0)), noise_seed=int(rng.integers(2**31))))
     return cases
@@ -225,7 +231,7 @@ def figure(summary, path):
 
 
 def _cases(runs, parameters):
-    return draw_cases(runs, seed=parameters["seed"])
+    return draw_cases(runs, seed=parameters["seed"], payload_scale=parameters["payload_scale"])
 
 
 def _run(case, parameters):
@@ -244,4 +250,4 @@ CAMPAIGN = Campaign(
                 "and noise: nominal, robust and estimator rows",
     cases=_cases, run=_run, summarize=summarize, report=report,
     figures=_figures,
-    parameters={"seed": 0, "duration": SWEEP["duration"]})
+    parameters={"seed": 0, "duration": SWEEP["duration"], "payload_scale": 1.0})

@@ -33,6 +33,16 @@ t in [t_k, t_k+1]. From `|e_0| <= E_0` the bound falls as (1 - alpha)^k E_0
 towards (rho Delta (1 - alpha / 2) + alpha eps) / alpha + rho Delta, about
 rho / K_O. The output (r, E) feeds a controller's `EstimatedTorqueError` port.
 
+A controller that updates at the same instants reads (r_k, E_k) at t_k+1
+(Drake's simultaneous discrete updates each read the state before any of
+them), and its control acts until t_k+2, a period later with
+`actuation_delay=1`, and a discrete plant's step later still (its first step
+of a period applies the control before). The output's bound therefore
+covers a `horizon` H (s) beyond the next period: it is `E_k + rho H`, so
+that `|tau_ext(t) - r_k| <= E_k` for t in [t_k, t_k+1 + H];
+`add_safety_filter` requires H >= (1 + actuation_delay) Delta plus the
+plant's step.
+
 K_O may differ per joint (the diagonal gain of De Luca and Mattone): every
 line above is per joint. With noise the steady bound
 `rho Delta (1 - alpha) / alpha + 2 alpha |M| dv / Delta + ...` is least at
@@ -84,7 +94,7 @@ class MomentumObserver(LeafSystem):
     Inputs: the model's `state` x = (q, v) and the `applied_control` u held
     since the last sample (the filter's output, or what the plant got).
     Output: `estimate` (r, E), 2 nv values: the torque error estimate and
-    the bound of its error over the next period.
+    the bound of its error over the next period and the horizon.
 
     Args:
         model: a numeric MultibodyModel's model (a PlantModel) whose q and v
@@ -103,19 +113,25 @@ class MomentumObserver(LeafSystem):
             (the period's mean momentum from the measured q; see the module).
         position_noise_bound: dq, the largest error of the measured q per
             joint (rad), >= 0 (with momentum_from="positions").
+        horizon: H (s), the time after the next period that the output
+            bound covers, finite and >= 0 (see the module: for a filter,
+            (1 + actuation_delay) periods plus the plant's step).
 
     Raises:
-        ValueError: a bad period, gain or bound; a model whose qdot != v.
+        ValueError: a bad period, gain, bound or horizon; a model whose qdot != v.
     """
 
     def __init__(self, *, model: Any, period: float, gain: float | Vector, rate_bound: Vector,
                  initial_bound: Vector, velocity_noise_bound: float = 0.0,
                  quadrature_bound: float = 0.0, momentum_from: str = "velocity",
-                 position_noise_bound: float = 0.0):
+                 position_noise_bound: float = 0.0, horizon: float = 0.0):
         super().__init__()
         if momentum_from not in ("velocity", "positions"):
             raise ValueError(f"momentum_from={momentum_from!r} must be 'velocity' or "
                              "'positions'")
+        if not (isinstance(horizon, (int, float, np.floating)) and not isinstance(horizon, bool)
+                and np.isfinite(horizon) and horizon >= 0):
+            raise ValueError(f"horizon={horizon!r} must be a finite number of seconds >= 0")
         nv = model.num_velocities
         if not hasattr(model, "plant"):
             raise ValueError(f"model={model!r} must be a numeric MultibodyModel's model "
@@ -135,6 +151,7 @@ class MomentumObserver(LeafSystem):
             raise ValueError(f"gain={np.asarray(gain).tolist()} must be one value or {nv} "
                              "values, > 0 (inf: the one-period estimate, alpha = 1)")
         self._model, self._dt = model, float(period)
+        self._horizon = float(horizon)
         self._alpha = 1.0 - np.exp(-gains * self._dt)
         self._rho, self._E0, self._dv, self._eps, self._dq = (
             _per_joint(value, label, nv) for value, label in (
@@ -156,11 +173,27 @@ class MomentumObserver(LeafSystem):
         self._memory = self.DeclareDiscreteState(
             3 * nv + (nv + nv * nv + model.num_controls if self._positions else 0))
         self._estimate = self.DeclareDiscreteState(BasicVector(np.concatenate(
-            [np.zeros(nv), self._E0 + self._rho * self._dt])))
+            [np.zeros(nv), self._E0 + self._ahead])))
         self._estimate_port = self.DeclareStateOutputPort("estimate", self._estimate)
         self.DeclareInitializationDiscreteUpdateEvent(self._start)
         self.DeclarePeriodicDiscreteUpdateEvent(period_sec=self._dt, offset_sec=self._dt,
                                                 update=self._update)
+
+    @property
+    def period(self) -> float:
+        """Delta, the sample period (s)."""
+        return self._dt
+
+    @property
+    def horizon(self) -> float:
+        """H (s), the time after the next period that the output bound covers."""
+        return self._horizon
+
+    @property
+    def _ahead(self):
+        """rho (Delta + H): how far tau_ext may move from t_k to the end of what the output
+        bound covers."""
+        return self._rho * (self._dt + self._horizon)
 
     def get_state_input_port(self) -> InputPort:
         return self._state_port
@@ -209,11 +242,17 @@ class MomentumObserver(LeafSystem):
                       M.ravel(), np.zeros(self._model.num_controls)]
         discrete_state.set_value(self._memory, np.concatenate(memory))
         discrete_state.set_value(self._estimate, np.concatenate(
-            [np.zeros(self._nv), self._E0 + self._rho * self._dt]))
+            [np.zeros(self._nv), self._E0 + self._ahead]))
 
     def _update(self, context, discrete_state):
+        memory, estimate = self._next(context)
+        discrete_state.set_value(self._memory, memory)
+        discrete_state.set_value(self._estimate, estimate)
+
+    def _next(self, context):
+        """(memory, (r_k, E_k)) of the update at a sample time."""
         if self._positions:
-            return self._update_from_positions(context, discrete_state)
+            return self._next_from_positions(context)
         nv, dt, alpha = self._nv, self._dt, self._alpha
         memory = context.get_discrete_state(self._memory).value()
         r = context.get_discrete_state(self._estimate).value()[:nv]
@@ -225,12 +264,10 @@ class MomentumObserver(LeafSystem):
         e = (1.0 - alpha) * (e_prev + self._rho * dt) + alpha * (0.5 * self._rho * dt
                                                                  + self._eps)
         noise = alpha * 2.0 * np.abs(M) @ self._dv / dt
-        discrete_state.set_value(self._memory, np.concatenate([p, g, e]))
-        discrete_state.set_value(self._estimate, np.concatenate(
-            [r, e + self._rho * dt + noise]))
+        return np.concatenate([p, g, e]), np.concatenate([r, e + self._ahead + noise])
 
-    def _update_from_positions(self, context, discrete_state):
-        """The update with momentum_from="positions" (see the module)."""
+    def _next_from_positions(self, context):
+        """`_next` with momentum_from="positions" (see the module)."""
         nv, nq, dt, alpha = self._nv, self._model.num_positions, self._dt, self._alpha
         memory = context.get_discrete_state(self._memory).value()
         r = context.get_discrete_state(self._estimate).value()[:nv]
@@ -249,10 +286,8 @@ class MomentumObserver(LeafSystem):
             r = r + alpha * (tau_hat - r)
             e = (1.0 - alpha) * (e_prev + self._rho * dt) + alpha * (self._rho * dt + self._eps)
         noise = alpha * 4.0 * np.abs(M) @ self._dq / dt**2
-        discrete_state.set_value(self._memory, np.concatenate(
-            [pbar, g, e, x[:nq], M.ravel(), u]))
-        discrete_state.set_value(self._estimate, np.concatenate(
-            [r, e + self._rho * dt + noise]))
+        return (np.concatenate([pbar, g, e, x[:nq], M.ravel(), u]),
+                np.concatenate([r, e + self._ahead + noise]))
 
 
 def _per_joint(value, label, size):
