@@ -23,9 +23,9 @@ rate bound of 6 E_0 per second (its estimate follows the torque error's
 jumps at the control's steps more closely, and at 3 E_0/s its bound failed
 by 0.8 N m in a case) and K_O at most 200 1/s. With no noise in its
 momentum the bound-optimal gain is infinite (the one-period estimate); the
-cap carries E_0 over the first periods, where the first control's jump from
-rest breaks the rate bound: with a delay the bound fails there for a few
-plant steps uncapped (in the 4 draws tried) and at 400 1/s (3 of 6).
+cap carries E_0 over the first periods: uncapped (both observers), the bound
+fails in 108 of the 176 seed-0 runs, by up to 21 N m. The observer's horizon
+is what add_safety_filter requires (scenarios.arm).
 Every number of a record is computed from the run; `summarize` groups them
 by setting and filter. The parameter `payload_scale` (1) scales the
 simulated arm's unknown payload, the rest of each draw kept: 0 gives the
