@@ -245,14 +245,8 @@ class MomentumObserver(LeafSystem):
             [np.zeros(self._nv), self._E0 + self._ahead]))
 
     def _update(self, context, discrete_state):
-        memory, estimate = self._next(context)
-        discrete_state.set_value(self._memory, memory)
-        discrete_state.set_value(self._estimate, estimate)
-
-    def _next(self, context):
-        """(memory, (r_k, E_k)) of the update at a sample time."""
         if self._positions:
-            return self._next_from_positions(context)
+            return self._update_from_positions(context, discrete_state)
         nv, dt, alpha = self._nv, self._dt, self._alpha
         memory = context.get_discrete_state(self._memory).value()
         r = context.get_discrete_state(self._estimate).value()[:nv]
@@ -264,10 +258,11 @@ class MomentumObserver(LeafSystem):
         e = (1.0 - alpha) * (e_prev + self._rho * dt) + alpha * (0.5 * self._rho * dt
                                                                  + self._eps)
         noise = alpha * 2.0 * np.abs(M) @ self._dv / dt
-        return np.concatenate([p, g, e]), np.concatenate([r, e + self._ahead + noise])
+        discrete_state.set_value(self._memory, np.concatenate([p, g, e]))
+        discrete_state.set_value(self._estimate, np.concatenate([r, e + self._ahead + noise]))
 
-    def _next_from_positions(self, context):
-        """`_next` with momentum_from="positions" (see the module)."""
+    def _update_from_positions(self, context, discrete_state):
+        """The update with momentum_from="positions" (see the module)."""
         nv, nq, dt, alpha = self._nv, self._model.num_positions, self._dt, self._alpha
         memory = context.get_discrete_state(self._memory).value()
         r = context.get_discrete_state(self._estimate).value()[:nv]
@@ -286,8 +281,9 @@ class MomentumObserver(LeafSystem):
             r = r + alpha * (tau_hat - r)
             e = (1.0 - alpha) * (e_prev + self._rho * dt) + alpha * (self._rho * dt + self._eps)
         noise = alpha * 4.0 * np.abs(M) @ self._dq / dt**2
-        return (np.concatenate([pbar, g, e, x[:nq], M.ravel(), u]),
-                np.concatenate([r, e + self._ahead + noise]))
+        discrete_state.set_value(self._memory, np.concatenate(
+            [pbar, g, e, x[:nq], M.ravel(), u]))
+        discrete_state.set_value(self._estimate, np.concatenate([r, e + self._ahead + noise]))
 
 
 def _per_joint(value, label, size):
