@@ -58,7 +58,7 @@ from hocbf_drake.deploy.view import ProxyView, local_meshcat
 from hocbf_drake.multibody.drive import DrivenMultibodyModel
 from hocbf_drake.robust import AdditiveError, EstimatedTorqueError, PayloadError
 from hocbf_drake.systems.controller import Diagnostics, HocbfClfController
-from hocbf_drake.systems.momentum_observer import MomentumObserver
+from hocbf_drake.systems.momentum_observer import MomentumObserver, filter_horizon
 
 __all__ = ["HISTORY", "ProxyParts", "SafetyProxy", "build_proxy", "control_plant",
            "model_errors", "proxy_barriers"]
@@ -210,7 +210,7 @@ def build_proxy(config: ProxyConfig, lcm: DrakeLcm) -> "ProxyParts":
         estimator = builder.AddNamedSystem("estimator", MomentumObserver(
             model=model, period=config.period, gain=e.gain, rate_bound=e.rate_bound,
             initial_bound=e.initial_bound, velocity_noise_bound=e.velocity_noise_bound,
-            quadrature_bound=e.quadrature_bound, horizon=config.period))
+            quadrature_bound=e.quadrature_bound, horizon=filter_horizon(config.period)))
         builder.Connect(guard.get_state_output_port(), estimator.get_state_input_port())
         builder.Connect(estimator.get_estimate_output_port(),
                         safety.GetInputPort(errors[-1].port))

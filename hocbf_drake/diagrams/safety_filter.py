@@ -35,7 +35,7 @@ from hocbf_drake.model import ModelBase
 from hocbf_drake.qp import QpStatus
 from hocbf_drake.robust import EstimatedTorqueError, as_model_errors
 from hocbf_drake.systems.controller import HocbfClfController, InfeasibleQpError
-from hocbf_drake.systems.momentum_observer import MomentumObserver
+from hocbf_drake.systems.momentum_observer import MomentumObserver, filter_horizon
 
 __all__ = [
     "SafetyFilterLoggers",
@@ -93,10 +93,10 @@ def add_safety_filter(builder: DiagramBuilder, *, model: ModelBase, hocbfs: Sequ
             take its torque-error estimate and bound (an EstimatedTorqueError
             joins `model_error`); or None. Its period must be dt, and its
             bound must cover the time until the control chosen with it stops
-            acting: `horizon` >= (1 + actuation_delay) dt plus the plant's
-            step if it is a discrete MultibodyPlant (the filter reads the
-            estimate a period after it is made: Drake's simultaneous
-            updates). With `actuation_delay=1` it reads the control through
+            acting: `horizon` >= `filter_horizon(dt, actuation_delay=,
+            plant_step=)`, the step that of a discrete MultibodyPlant (the
+            filter reads the estimate a period after it is made: Drake's
+            simultaneous updates). With `actuation_delay=1` it reads the control through
             a one-period hold (what the plant got).
         **controller_kwargs: further HocbfClfController arguments (clfs,
             control_weight, infeasibility_policy, check_initial_state, solver,
@@ -154,7 +154,7 @@ def add_safety_filter(builder: DiagramBuilder, *, model: ModelBase, hocbfs: Sequ
         delay = controller_kwargs.get("actuation_delay", 0)
         plant = plant_actuation_port.get_system()  # a discrete MultibodyPlant's step, or 0
         step = plant.time_step() if isinstance(plant, MultibodyPlant) else 0.0
-        needed = (1 + delay) * dt + step
+        needed = filter_horizon(dt, actuation_delay=delay, plant_step=step)
         if estimator.horizon < needed - 1e-12:
             raise ValueError(
                 f"the estimator's bound covers horizon={estimator.horizon!r} s after its next "

@@ -73,7 +73,11 @@ from hocbf_drake.multibody import MultibodyModel
 from hocbf_drake.multibody.arms import add_iiwa14, weld_point_mass
 from hocbf_drake.multibody.numeric import PlantModel
 from hocbf_drake.robust import AdditiveError, PayloadError, SampledDataError
-from hocbf_drake.systems.momentum_observer import MomentumObserver, bound_optimal_gains
+from hocbf_drake.systems.momentum_observer import (
+    MomentumObserver,
+    bound_optimal_gains,
+    filter_horizon,
+)
 
 __all__ = ["FILTERS", "HAND", "HAND_RADIUS", "SWEEP", "ArmConfig", "arm_hocbfs", "build",
            "control_plant", "estimate_check", "estimate_steps",
@@ -318,8 +322,7 @@ def _curvature(key):
 def _observer(config, mb):
     """The estimator filter's MomentumObserver: E_0 the payload set's largest static torque,
     K_O per joint the bound-optimal gain at the first waypoint, at most observer_gain, its
-    horizon what add_safety_filter requires (the control acts until 1 + delay periods and
-    a plant step after the estimate's next period)."""
+    horizon what add_safety_filter requires (`filter_horizon`)."""
     plant = mb.plant
     context = plant.CreateDefaultContext()
     plant.SetPositions(context, np.asarray(config.waypoints[0], dtype=float))
@@ -338,7 +341,8 @@ def _observer(config, mb):
     return MomentumObserver(model=mb.model, period=config.dt, gain=gains, rate_bound=rate,
                             initial_bound=initial, quadrature_bound=1e-2,
                             momentum_from=config.observer_momentum,
-                            horizon=(1 + config.delay_steps) * config.dt + config.time_step,
+                            horizon=filter_horizon(config.dt, actuation_delay=config.delay_steps,
+                                                   plant_step=config.time_step),
                             **noise)
 
 

@@ -7,7 +7,11 @@ from hocbf_drake.systems.controller import (
     HocbfClfController,
     InfeasibleQpError,
 )
-from hocbf_drake.systems.momentum_observer import MomentumObserver, bound_optimal_gains
+from hocbf_drake.systems.momentum_observer import (
+    MomentumObserver,
+    bound_optimal_gains,
+    filter_horizon,
+)
 from hocbf_drake.systems.monitor import RunMonitor
 from hocbf_drake.systems.obstacle_map import ObstacleMap
 from hocbf_drake.systems.planner import PathPlanner
@@ -32,4 +36,5 @@ __all__ = [
     "SpeedTarget",
     "WaypointSequencer",
     "bound_optimal_gains",
+    "filter_horizon",
 ]

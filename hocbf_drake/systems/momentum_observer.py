@@ -41,7 +41,7 @@ of a period applies the control before). The output's bound therefore
 covers a `horizon` H (s) beyond the next period: it is `E_k + rho H`, so
 that `|tau_ext(t) - r_k| <= E_k` for t in [t_k, t_k+1 + H];
 `add_safety_filter` requires H >= (1 + actuation_delay) Delta plus the
-plant's step.
+plant's step (`filter_horizon`).
 
 K_O may differ per joint (the diagonal gain of De Luca and Mattone): every
 line above is per joint. With noise the steady bound
@@ -76,7 +76,7 @@ from pydrake.systems.framework import BasicVector, InputPort, LeafSystem, Output
 
 from hocbf_drake.aliases import Vector
 
-__all__ = ["MomentumObserver", "bound_optimal_gains"]
+__all__ = ["MomentumObserver", "bound_optimal_gains", "filter_horizon"]
 
 
 class MomentumObserver(LeafSystem):
@@ -284,6 +284,14 @@ class MomentumObserver(LeafSystem):
         discrete_state.set_value(self._memory, np.concatenate(
             [pbar, g, e, x[:nq], M.ravel(), u]))
         discrete_state.set_value(self._estimate, np.concatenate([r, e + self._ahead + noise]))
+
+
+def filter_horizon(period: float, *, actuation_delay: int = 0, plant_step: float = 0.0) -> float:
+    """The `horizon` (s) of an observer feeding a filter of this period: the filter reads its
+    estimate a period after it is made (Drake's simultaneous discrete updates), its control
+    acts `actuation_delay` periods later, and a discrete plant's first step of each period
+    applies the control before (`plant_step`): `(1 + actuation_delay) period + plant_step`."""
+    return (1 + actuation_delay) * period + plant_step
 
 
 def _per_joint(value, label, size):
