@@ -209,6 +209,9 @@ def test_without_velocity_error_or_acceleration_there_is_no_sweep_and_no_v_part(
     assert swept == []
     dq = DT * np.abs(x[7:])
     np.testing.assert_allclose(margin, [L[name][0] @ dq for name in names], rtol=1e-12)
+    # nor is its curvature estimated when the source is built (it would be unused)
+    mb.model.row_source(hocbfs, [], model_error=[dataclasses.replace(error, curvature=None)])
+    assert swept == []
 
 
 def test_the_estimated_curvature_covers_the_rows_second_derivatives_elsewhere(arm):

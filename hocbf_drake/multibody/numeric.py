@@ -510,16 +510,19 @@ class PlantRows:
                                 if getattr(h, "has_velocity_slopes", False) and i not in power]
         self._bias_slopes = [(i, self._hocbfs[i].bias_slopes) for i in power
                              if callable(self._hocbfs[i].bias_slopes)]
-        self._curvature = {id(error): self._curvature_of(error) for error, _ in self._errors
-                           if isinstance(error, SampledDataError)
-                           and error.velocity_slopes == "state"}
         # the statements whose v part the sweep gives: not where dv = T a_max + e_v = 0 (no
         # noise, acceleration_bound 0), whose v part is zero
         self._swept = set()
-        for key in self._curvature:
-            T, a_max, _, e_v = self._motion[key]
-            if a_max is None or (T * a_max + e_v).any():
-                self._swept.add(key)
+        for error, _ in self._errors:
+            if isinstance(error, SampledDataError) and error.velocity_slopes == "state":
+                T, a_max, _, e_v = self._motion[id(error)]
+                if a_max is None or (T * a_max + e_v).any():
+                    self._swept.add(id(error))
+        # their curvature: estimated only where swept; a stated one is checked either way
+        self._curvature = {id(error): self._curvature_of(error) for error, _ in self._errors
+                           if id(error) in self._swept or (
+                               isinstance(error, SampledDataError)
+                               and error.curvature is not None)}
         self.layout = RowLayout(num_barriers=self._nb, num_clfs=0, num_controls=self._q,
                                 num_psi=self.psi_owner.size, num_enabled=self.switchable.size,
                                 num_extra=len(self.extra_names),
@@ -691,7 +694,8 @@ class PlantRows:
 
     def curvature(self, error):
         """H, rows x nv x nv: the bound on each row's `|d^2 c / dv^2|` of a SampledDataError
-        of this source with velocity_slopes="state" (stated, or as estimated here)."""
+        of this source with velocity_slopes="state" (stated, or as estimated here; not
+        estimated where its v part is zero: a KeyError)."""
         return self._curvature[id(error)]
 
     def lipschitz(self, error):
