@@ -497,6 +497,8 @@ def test_add_safety_filter_fits_the_estimator_to_the_filter():
     with pytest.raises(ValueError, match=r"the estimator's period 0.025 s is not the "
                                          r"filter's dt=0.05 s"):
         built(0.05, period=0.025)
+    with pytest.raises(ValueError, match=r"actuation_delay=2 must be 0 or 1"):  # not a horizon
+        built(0.0, delay=2)
     builder, plant, observer = built(0.1, delay=1)
     diagram = builder.Build()
     simulator = Simulator(diagram)

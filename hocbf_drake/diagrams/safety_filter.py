@@ -151,7 +151,13 @@ def add_safety_filter(builder: DiagramBuilder, *, model: ModelBase, hocbfs: Sequ
         if estimator.period != dt:
             raise ValueError(f"the estimator's period {estimator.period!r} s is not the "
                              f"filter's dt={dt!r} s: its bound covers one of its own periods")
-        delay = controller_kwargs.get("actuation_delay", 0)
+        estimate = EstimatedTorqueError()
+        controller_kwargs["model_error"] = [*as_model_errors(
+            controller_kwargs.get("model_error")), estimate]
+    controller = HocbfClfController(model=model, hocbfs=hocbfs, dt=dt,
+                                    use_nominal_control=True, **controller_kwargs)
+    delay = controller_kwargs.get("actuation_delay", 0)  # 0 or 1: the controller checked it
+    if estimator is not None:
         plant = plant_actuation_port.get_system()  # a discrete MultibodyPlant's step, or 0
         step = plant.time_step() if isinstance(plant, MultibodyPlant) else 0.0
         needed = filter_horizon(dt, actuation_delay=delay, plant_step=step)
@@ -162,11 +168,6 @@ def add_safety_filter(builder: DiagramBuilder, *, model: ModelBase, hocbfs: Sequ
                 f"acts {1 + delay} period(s) after that (actuation_delay={delay!r}) and a "
                 f"plant step of {step!r} s more: construct the MomentumObserver with "
                 f"horizon={needed!r}")
-        estimate = EstimatedTorqueError()
-        controller_kwargs["model_error"] = [*as_model_errors(
-            controller_kwargs.get("model_error")), estimate]
-    controller = HocbfClfController(model=model, hocbfs=hocbfs, dt=dt,
-                                    use_nominal_control=True, **controller_kwargs)
     # Only now, with every argument checked, is the builder changed.
     if current is not None:
         builder.Disconnect(current, plant_actuation_port)
