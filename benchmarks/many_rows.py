@@ -67,9 +67,10 @@ CULL = 0.2
 CURVE = (2, 5, 10, 17, 25, 35, 47, 50)
 OSCBF_HELP = ("OSCBF needs jax 0.4.30, which this project does not depend on: python3 -m venv "
               "/tmp/oscbf-venv && /tmp/oscbf-venv/bin/pip install jax==0.4.30 jaxlib==0.4.30 "
-              "cbfpy==0.0.1 qpax six lxml trimesh networkx, and a checkout of StanfordASL/oscbf "
-              "at /tmp/oscbf; then pass --oscbf-python /tmp/oscbf-venv/bin/python "
-              "--oscbf-checkout /tmp/oscbf (or set OSCBF_PYTHON, OSCBF_CHECKOUT)")
+              "cbfpy==0.0.1 qpax six lxml trimesh networkx pillow, and a checkout of "
+              "StanfordASL/oscbf at /tmp/oscbf; then pass --oscbf-python "
+              "/tmp/oscbf-venv/bin/python --oscbf-checkout /tmp/oscbf (or set OSCBF_PYTHON, "
+              "OSCBF_CHECKOUT)")
 
 
 def build(count, max_distance=None, active_set=True):

@@ -1,11 +1,11 @@
 """OSCBF's jitted safety filter (StanfordASL/oscbf, JAX) on many_rows.py's tabletop states.
 
 Run by many_rows.py in an interpreter that has OSCBF's dependencies (jax 0.4.30,
-jaxlib 0.4.30, cbfpy 0.0.1, qpax, six, lxml, trimesh, networkx; OSCBF itself
+jaxlib 0.4.30, cbfpy 0.0.1, qpax, six, lxml, trimesh, networkx, pillow; OSCBF itself
 is not installed: its checkout is put on sys.path), e.g.
 
     python3 -m venv /tmp/oscbf-venv && /tmp/oscbf-venv/bin/pip install jax==0.4.30 \\
-        jaxlib==0.4.30 cbfpy==0.0.1 qpax six lxml trimesh networkx
+        jaxlib==0.4.30 cbfpy==0.0.1 qpax six lxml trimesh networkx pillow
     /tmp/oscbf-venv/bin/python benchmarks/oscbf_baseline.py CHECKOUT STATES.json
 
 STATES.json: {"states": [[q..., qdot...], ...], "u_nominal": [[tau...], ...],

@@ -17,6 +17,7 @@ import numpy as np
 from hocbf_drake.class_k import power_arrays, power_jet_arrays
 from hocbf_drake.multibody.barriers import PlantHOCBF
 from hocbf_drake.multibody.numeric import PlantRows
+from hocbf_drake.multibody.pair_kernels import write_rows_in_range
 from hocbf_drake.multibody.spheres import SpherePairHOCBF
 
 __all__ = ["PlantArrayRows", "RowArrays"]
@@ -65,9 +66,6 @@ class _Group:
         self.index = np.array([h.group_index for _, h in members])
         self.all = (len(members) == len(group.pairs)
                     and np.array_equal(self.index, np.arange(len(group.pairs))))
-        # the rows of pairs in range (ascending where the members are: no sort)
-        self.rows_of = (group._rows_ascending if (np.diff(self.index) > 0).all()
-                        else group.rows_of)
         contiguous = np.array_equal(positions, np.arange(positions[0], positions[0]
                                                          + positions.size))
         self.rows = (slice(int(positions[0]), int(positions[-1]) + 1) if contiguous
@@ -80,6 +78,9 @@ class _Group:
         self.psi = (slice(int(psi[0]), int(psi[-1]) + 1) if np.array_equal(
             psi, np.arange(psi[0], psi[0] + psi.size)) else psi)
         self.culled = members[0][1].switchable  # only pairs within max_distance in the QP
+        # per member its row and its two psi entries (`write_rows_in_range`)
+        self.member_rows = positions.astype(np.int64)
+        self.member_psi = psi.reshape(-1, 2).astype(np.int64)
 
     def class_k(self, k):
         """The N x 4 class-K parameters of the group's pairs in the flat parameters k."""
@@ -221,23 +222,9 @@ class PlantArrayRows(PlantRows):
             where = where.take(g.index)
         local = where.nonzero()[0]  # the members in range
         pairs = local if g.all else g.index.take(local)
-        psi_g, a_g, c_g = g.rows_of(state, pairs, g.class_k(k).take(local, axis=0))
-        if isinstance(g.rows, slice):
-            np.logical_not(where, out=off[g.rows])
-            rows = local + g.rows.start if g.rows.start else local
-        else:
-            off[g.rows] = ~where
-            rows = g.rows.take(local)
-        a[rows], c[rows] = a_g, c_g
-        G[rows], h[rows] = _unit_rows(a_g, c_g)
-        if isinstance(g.psi, slice):  # the group's psi in place, NaN where off
-            psi_all = psi[g.psi].reshape(-1, 2)
-            psi_all.fill(np.nan)
-            psi_all[local] = psi_g
-        else:
-            psi_all = np.full((where.size, 2), np.nan)
-            psi_all[local] = psi_g
-            psi[g.psi] = psi_all.reshape(-1)
+        psi_g, a_g, c_g = group.rows_of(state, pairs, g.class_k(k).take(local, axis=0))
+        write_rows_in_range(local, a_g, c_g, psi_g, g.member_rows, g.member_psi, a, c, G, h,
+                            off, psi)
         return 2 * (where.size - local.size)
 
 

@@ -26,7 +26,8 @@ With cddot = J vdot + Jdot v and vdot = vdot_0 + M^-1 B u, every pair's row
 >= 0`, psi_1 = phidot + alpha_1(b) (eq. 10): per link one
 `CalcJacobianTranslationalVelocity` and one `CalcBiasTranslationalAcceleration`
 with the 3 x k matrix of its sphere centres, then every pair's distance,
-normal and row as array expressions over the pairs (`rows_at`).
+normal and row in one compiled loop over the pairs each
+(`hocbf_drake.multibody.pair_kernels`; `rows_at`).
 
 Each pair is one PlantHOCBF (named "<name>[<sphere>|<other>]"), so the rows
 share the controller's diagnostics with every other barrier; a row source
@@ -49,8 +50,12 @@ from hocbf_drake.aliases import Vector, Vectors
 from hocbf_drake.class_k import ClassK, power_arrays, power_jet_arrays
 from hocbf_drake.multibody.barriers import PlantHOCBF
 from hocbf_drake.multibody.numeric import PlantState
+from hocbf_drake.multibody.pair_kernels import pair_rates, sphere_pair_geometry
 
 __all__ = ["SphereCollision", "SpherePairHOCBF"]
+
+_NO_ROTATIONS = np.zeros((0, 3, 3))  # `pair_rates` without boxes and capsules: P = I
+_NO_MASK = np.zeros((3, 0), dtype=bool)
 
 
 class SpherePairHOCBF(PlantHOCBF):
@@ -161,7 +166,8 @@ class SphereCollision:
         # every block of pairs, self pairs last
         self._blocks = kind_blocks + ([("self", slice(self._self_start, len(pairs)), None)]
                                       if self_pairs else [])
-        self._ia, self._ib = np.array(ia, dtype=int), np.array(ib, dtype=int)
+        self._ia, self._ib = np.array(ia, dtype=np.int64), np.array(ib, dtype=np.int64)
+        self._all_pairs = np.arange(len(pairs), dtype=np.int64)
         self._self_a, self._self_b = self._ia[self._self_start:], self._ib[self._self_start:]
         # per pair the radii to subtract from the centres' distance: r_a + r_b of two spheres
         self._r_pair = radii[self._ia] + np.where(self._ib >= 0, radii[np.maximum(self._ib, 0)],
@@ -169,6 +175,13 @@ class SphereCollision:
         for kind, block, data in kind_blocks:
             if kind == "sphere":
                 self._r_pair[block] += np.repeat(data[1].ravel(), len(radii))
+        # per block of two-sphere pairs (by its start): the other side's centres (3 x O; None:
+        # the robot's own, self pairs), per pair the indices of its two centres, r_a + r_b
+        self._sides = {block.start: (
+            np.ascontiguousarray(data[0][:, :, 0]) if kind == "sphere" else None, self._ia[block],
+            np.repeat(np.arange(data[0].shape[1]), len(radii)) if kind == "sphere"
+            else self._ib[block], self._r_pair[block])
+            for kind, block, data in self._blocks if kind in ("sphere", "self")}
         self._pair_R = self._pair_rotations()
         # (n, inv, phi) of `_geometry` before its blocks are written: the half-spaces' outward
         # normals, inv 0
@@ -372,11 +385,10 @@ class SphereCollision:
                     "the world, or of another model instance)")
 
     # -- per state ----------------------------------------------------------------------
-    # Arrays are laid out by coordinate (3 x S, 3 x O x S): numpy's cost here is per call,
-    # and a sum over a trailing axis of 3 costs more than three products of long arrays.
-    # The distances' and the culled rows' sums are `ufunc.reduce` and `np.vecdot`, which have
-    # no Python wrapper: np.einsum's costs more than the arithmetic on short arrays.
-    # Gathers are `take`: a fancy index beside a slice costs several times more.
+    # The loops over pairs are compiled (pair_kernels): numpy's cost on these short arrays
+    # is per call. What stays numpy is laid out by coordinate (3 x S): a sum over a
+    # trailing axis of 3 costs more than three products of long arrays, np.einsum's more
+    # than the arithmetic; gathers are `take` (a fancy index costs several times more).
     def _spheres_at(self, state):
         """(C, cdot, cddot_0, J, Jdot v, J M^-1 B) of every robot sphere: views of `_products`.
 
@@ -463,15 +475,9 @@ class SphereCollision:
                 mask = np.ones((3, N), dtype=bool)
                 mask[:, block] = mask_b.reshape(3, -1)
             else:  # two spheres: phi = |c_a - c_b| - r_a - r_b, n = (c_a - c_b) / |c_a - c_b|
-                if kind == "sphere":  # against obstacle spheres (3 x O x S)
-                    d = C[:, None, :] - data[0]
-                else:  # self pairs (3 x M)
-                    d = C.take(self._self_a, axis=1) - C.take(self._self_b, axis=1)
-                dist = np.sqrt(np.add.reduce(d * d, axis=0))  # (a ufunc's reduce: no wrapper)
-                np.subtract(dist, self._r_pair[block].reshape(dist.shape),
-                            out=phi[block].reshape(dist.shape))
-                np.divide(d, dist, out=n[:, block].reshape(d.shape))
-                np.divide(1.0, dist, out=inv[block].reshape(dist.shape))
+                B, ia, ib, r = self._sides[block.start]
+                sphere_pair_geometry(C, C if B is None else B, ia, ib, r, phi[block],
+                                     n[:, block], inv[block])
         out = cache[key] = (phi, n, inv, mask)
         return out
 
@@ -503,7 +509,8 @@ class SphereCollision:
         return phi, R @ n_local, np.where(outside, 1.0 / safe, 0.0), clamped
 
     def _rates(self, state):
-        """(phidot, kappa) of every pair, cached per state."""
+        """(phidot, kappa) of every pair, cached per state: for one pair's PlantHOCBF row
+        (`pair_kinematics`), array expressions apart from the rows' compiled loop."""
         key = ("sphere rates", id(self))
         if key in state.cache:
             return state.cache[key]
@@ -545,36 +552,13 @@ class SphereCollision:
         Returns:
             psi (n x 2: psi_0 = b, psi_1), a (n x q), c (n), n the pairs asked for.
         """
-        N = len(self.pairs)
-        if where is not None or index is not None:
-            pick = np.arange(N) if index is None else np.asarray(index)
-            if where is not None:
-                pick = pick[where]
-            psi = np.zeros((len(k), 2))
-            a = np.zeros((len(k), self.model.num_controls))
-            c = np.zeros(len(k))
-            at = slice(None) if where is None else where
-            psi[at], a[at], c[at] = self.rows_of(state, pick, k[at])
-            return psi, a, c
-        _, _, cddot0, _, _, JMB = self._spheres_at(state)
-        phi, n, _, _ = self._geometry(state)
-        phidot, kappa = self._rates(state)
-        S, q = cddot0.shape[1], JMB.shape[2]
-        phiddot0, a = np.empty(N), np.empty((N, q))
-        obstacles = self._self_start
-        if obstacles:  # obstacle-major blocks of S pairs: broadcast over the spheres
-            nb = n[:, :obstacles].reshape(3, -1, S)
-            phiddot0[:obstacles] = np.einsum("ios,is->os", nb, cddot0).ravel()
-            # per sphere s: (O x 3) normals times its 3 x q rows J M^-1 B, one batched product
-            a[:obstacles] = (nb.transpose(2, 1, 0) @ JMB).transpose(1, 0, 2).reshape(-1, q)
-        if obstacles < N:  # self pairs: both spheres move
-            ia, ib = self._self_a, self._self_b
-            nb = n[:, obstacles:]
-            phiddot0[obstacles:] = np.einsum("ip,ip->p", nb, cddot0.take(ia, axis=1)
-                                             - cddot0.take(ib, axis=1))
-            a[obstacles:] = (nb.T[:, None, :] @ (JMB.take(ia, axis=0)
-                                                 - JMB.take(ib, axis=0)))[:, 0, :]
-        psi, c = self._chain(phi, phidot, phiddot0 + kappa, k)
+        pick = self._all_pairs if index is None else np.asarray(index, dtype=np.int64)
+        if where is None:
+            return self.rows_of(state, pick, k)
+        psi = np.zeros((len(k), 2))
+        a = np.zeros((len(k), self.model.num_controls))
+        c = np.zeros(len(k))
+        psi[where], a[where], c[where] = self.rows_of(state, pick[where], k[where])
         return psi, a, c
 
     def rows_of(self, state: PlantState, pick: Sequence[int] | np.ndarray,
@@ -583,39 +567,18 @@ class SphereCollision:
         row as `rows_at` gives it; only their links' Jacobians are computed.
 
         Per sphere and axis its cdot, cddot_0 and J M^-1 B are one row of K
-        (`_products`), so a pair takes one gather per side and one product
-        with its normal gives phidot, n . cddot_0 and the row's a together.
+        (`_products`), so a pair's phidot, n . cddot_0 and the row's a are one
+        product of its normal with its two spheres' rows (`pair_rates`).
         """
-        pick = np.asarray(pick, dtype=int)
-        if pick.size > 1 and (pick[1:] < pick[:-1]).any():  # computed in ascending order
-            order = np.argsort(pick)
-            psi, a, c = self._rows_ascending(state, pick[order], np.asarray(k)[order])
-            back = np.argsort(order)
-            return psi[back], a[back], c[back]
-        return self._rows_ascending(state, pick, k)
-
-    def _rows_ascending(self, state, pick, k):
-        """`rows_of` of pairs `pick` in ascending order (an int array)."""
-        links = self._links_of(pick) if pick.size else []
-        K = self._products(state, links)[0]
+        pick = np.asarray(pick, dtype=np.int64)
+        K = self._products(state, self._links_of(pick) if pick.size else [])[0]
         phi, n, inv, mask = self._geometry(state)  # every pair's: fewer calls than a few pairs'
-        n = n.take(pick, axis=1).T
-        rel = K.take(self._ia.take(pick), axis=0)  # P x 3 x (2 + q): side a ...
-        if pick.size and pick[-1] >= self._self_start:  # ... less side b where it moves
-            first = int(np.searchsorted(pick, self._self_start))
-            rel[first:] -= K.take(self._ib.take(pick[first:]), axis=0)
-        projected = np.matmul(n[:, None], rel)[:, 0]  # (phidot, n . cddot_0, a) per pair
-        w = rel[:, :, 0]
-        if self._pair_R is None:  # P: all axes (spheres), or kappa 0 (half-spaces: inv 0)
-            across = np.vecdot(w, w)
-        else:
-            local = np.einsum("pji,pj->pi", self._pair_R.take(pick, axis=0), w) * mask.take(
-                pick, axis=1).T  # P w in the obstacle's frame
-            across = np.vecdot(local, local)
-        phidot = projected[:, 0]
-        phiddot0 = projected[:, 1] + (across - phidot * phidot) * inv.take(pick)
-        psi, c = self._chain(phi.take(pick), phidot, phiddot0, k)
-        return psi, projected[:, 2:], c
+        out = np.empty((pick.size, K.shape[2]))  # (phidot, phiddot_0, a) per pair
+        pair_rates(K, pick, self._ia, self._ib, n, inv,
+                   _NO_ROTATIONS if self._pair_R is None else self._pair_R,
+                   _NO_MASK if mask is None else mask, out)
+        psi, c = self._chain(phi.take(pick), out[:, 0], out[:, 1], k)
+        return psi, out[:, 2:], c
 
     def _chain(self, phi, phidot, phiddot0, k):
         """(psi, c) of the rows from phi, its rate and phiddot at u = 0 (eq. 10, 18)."""
