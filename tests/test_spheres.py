@@ -505,9 +505,34 @@ def test_joint_limits_batched_with_the_spheres_equal_their_own_rows(max_distance
         assert rows.psi_off == 2 * (len(spheres.hocbfs) - rows.enabled.sum())
 
 
+@pytest.mark.parametrize("max_distance, in_range", [(0.08, 1), (0.03, 0)])
+def test_one_pair_in_range_or_none_gives_each_barrier_its_own_row(max_distance, in_range):
+    # the compiled loops take views of any layout: one pair's row views are contiguous, and
+    # an empty set of pairs in range is no special case (hocbf_drake.multibody.pair_kernels)
+    mb, _ = panda()
+    spheres = mb.sphere_collision_hocbfs(spheres=PANDA_LINK_SPHERES, obstacles=SPHERES,
+                                         d_safe=0.0, class_k=K, max_distance=max_distance)
+    source = mb.model.row_source(spheres.hocbfs, [])
+    x = state_near_home(1)  # the least distance 0.052 m, the next 0.104 m
+    rows = source(x, 0.0, np.zeros(0), np.concatenate([h.class_k_defaults
+                                                       for h in spheres.hocbfs]))
+    assert rows.enabled.sum() == in_range
+    for i, h in enumerate(spheres.hocbfs):  # each barrier's own row (PlantHOCBF.row_at)
+        row = h.evaluate(x)
+        if np.isnan(row.psi).all():  # out of range: a zero row, bound -inf, psi NaN
+            assert rows.off[i] and rows.h[i] == -np.inf and not rows.G[i].any()
+            assert np.isnan(rows.psi[2 * i:2 * i + 2]).all()
+            continue
+        assert not rows.off[i]
+        norm = np.linalg.norm(row.a)
+        np.testing.assert_allclose(rows.G[i], row.a / norm, rtol=0.0, atol=1e-12)
+        np.testing.assert_allclose(rows.h[i], -row.c / norm, rtol=1e-13, atol=1e-12)
+        np.testing.assert_allclose(rows.psi[2 * i:2 * i + 2], row.psi, rtol=0.0, atol=1e-12)
+
+
 def test_a_culled_group_in_any_order_gives_each_barrier_its_own_row():
-    # the group's pairs reversed among the controller's barriers: not a slice of rows or psi,
-    # the pairs in range sorted before their rows are computed, then put back
+    # the group's pairs reversed among the controller's barriers: not a slice of rows or psi;
+    # each pair's row is computed alone, whatever the order of the pairs in range
     mb, _ = panda()
     spheres = mb.sphere_collision_hocbfs(spheres=PANDA_LINK_SPHERES, obstacles=SPHERES,
                                          d_safe=0.0, class_k=K, max_distance=0.3)

@@ -3,17 +3,22 @@
 `hocbf_drake.multibody.spheres` computes hundreds of pairs at every update;
 in numpy each step of it is a call on a short array, and those calls' fixed
 costs were most of the update (docs/collision.md). These loops do the same
-arithmetic (DESIGN.md, "Many rows"), pair by pair, in the same order of
-operations. Compiled on first use and cached on disk (`cache=True`).
+arithmetic (DESIGN.md, "Many rows"), pair by pair: the same values to
+rounding. Each is compiled for one signature of arrays of any layout, when
+this module is imported (cached on disk, `cache=True`): never during an
+update, whatever views it is handed.
 """
 
 import numpy as np
 from numba import njit
 
-__all__ = ["pair_rates", "sphere_pair_geometry"]
+__all__ = ["pair_rates", "sphere_pair_geometry", "write_rows_in_range"]
 
 
-@njit(cache=True, error_model="numpy")  # x / 0 is inf or NaN, as in numpy
+_COMPILE = dict(cache=True, error_model="numpy")  # x / 0 is inf or NaN, as in numpy
+
+
+@njit("void(f8[:, :], f8[:, :], i8[:], i8[:], f8[:], f8[:], f8[:, :], f8[:])", **_COMPILE)
 def sphere_pair_geometry(C, B, ia, ib, r, phi, n, inv):
     """Per sphere pair j (centres C[:, ia_j] and B[:, ib_j], d their difference) writes
     `phi_j = |d| - r_j`, `n_j = d / |d|` and `inv_j = 1 / |d|`."""
@@ -26,7 +31,8 @@ def sphere_pair_geometry(C, B, ia, ib, r, phi, n, inv):
         inv[j] = 1.0 / dist
 
 
-@njit(cache=True, error_model="numpy")  # x / 0 is inf or NaN, as in numpy
+@njit("void(f8[:, :, :], i8[:], i8[:], i8[:], f8[:, :], f8[:], f8[:, :, :], b1[:, :], "
+      "f8[:, :])", **_COMPILE)
 def pair_rates(K, pick, ia, ib, n, inv, R, mask, out):
     """Per pair p = pick_j: (phidot, phiddot_0, a) into out[j] (2 + q entries).
 
@@ -58,7 +64,8 @@ def pair_rates(K, pick, ia, ib, n, inv, R, mask, out):
         out[j, 1] += (across - phidot * phidot) * inv[p]
 
 
-@njit(cache=True, error_model="numpy")  # x / 0 is inf or NaN, as in numpy
+@njit("void(i8[:], f8[:, :], f8[:], f8[:, :], i8[:], i8[:, :], f8[:, :], f8[:], f8[:, :], "
+      "f8[:], b1[:], f8[:])", **_COMPILE)
 def write_rows_in_range(local, a_g, c_g, psi_g, member_rows, member_psi, a, c, G, h, off, psi):
     """A culled group's rows into the QP's arrays: every member off (psi NaN) but those in
     range, `local` (indices among the members), whose rows a, c, psi are written with their

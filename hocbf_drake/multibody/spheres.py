@@ -50,9 +50,18 @@ from hocbf_drake.aliases import Vector, Vectors
 from hocbf_drake.class_k import ClassK, power_arrays, power_jet_arrays
 from hocbf_drake.multibody.barriers import PlantHOCBF
 from hocbf_drake.multibody.numeric import PlantState
-from hocbf_drake.multibody.pair_kernels import pair_rates, sphere_pair_geometry
 
 __all__ = ["SphereCollision", "SpherePairHOCBF"]
+
+
+
+def _kernels():
+    """hocbf_drake.multibody.pair_kernels, imported by the first SphereCollision: numba's
+    start-up and the loops' loading (a second or two) only where sphere rows are used."""
+    from hocbf_drake.multibody import pair_kernels
+
+    return pair_kernels
+
 
 _NO_ROTATIONS = np.zeros((0, 3, 3))  # `pair_rates` without boxes and capsules: P = I
 _NO_MASK = np.zeros((3, 0), dtype=bool)
@@ -116,6 +125,7 @@ class SphereCollision:
                  exclude: Sequence[tuple[str, str]] = (), max_distance: float | None = None,
                  name: str = "spheres"):
         self._mb = mb
+        self._kernels = _kernels()
         self.model = model = mb.model
         plant = mb.plant
         self._plant, self._world = plant, plant.world_frame()
@@ -476,8 +486,8 @@ class SphereCollision:
                 mask[:, block] = mask_b.reshape(3, -1)
             else:  # two spheres: phi = |c_a - c_b| - r_a - r_b, n = (c_a - c_b) / |c_a - c_b|
                 B, ia, ib, r = self._sides[block.start]
-                sphere_pair_geometry(C, C if B is None else B, ia, ib, r, phi[block],
-                                     n[:, block], inv[block])
+                self._kernels.sphere_pair_geometry(C, C if B is None else B, ia, ib, r,
+                                                   phi[block], n[:, block], inv[block])
         out = cache[key] = (phi, n, inv, mask)
         return out
 
@@ -574,9 +584,9 @@ class SphereCollision:
         K = self._products(state, self._links_of(pick) if pick.size else [])[0]
         phi, n, inv, mask = self._geometry(state)  # every pair's: fewer calls than a few pairs'
         out = np.empty((pick.size, K.shape[2]))  # (phidot, phiddot_0, a) per pair
-        pair_rates(K, pick, self._ia, self._ib, n, inv,
-                   _NO_ROTATIONS if self._pair_R is None else self._pair_R,
-                   _NO_MASK if mask is None else mask, out)
+        self._kernels.pair_rates(K, pick, self._ia, self._ib, n, inv,
+                                 _NO_ROTATIONS if self._pair_R is None else self._pair_R,
+                                 _NO_MASK if mask is None else mask, out)
         psi, c = self._chain(phi.take(pick), out[:, 0], out[:, 1], k)
         return psi, out[:, 2:], c
 
