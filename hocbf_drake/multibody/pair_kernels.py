@@ -15,10 +15,9 @@ from numba import njit
 __all__ = ["pair_rates", "sphere_pair_geometry", "write_rows_in_range"]
 
 
-_COMPILE = dict(cache=True, error_model="numpy")  # x / 0 is inf or NaN, as in numpy
-
-
-@njit("void(f8[:, :], f8[:, :], i8[:], i8[:], f8[:], f8[:], f8[:, :], f8[:])", **_COMPILE)
+# error_model="numpy": x / 0 is inf or NaN, as in numpy (coincident centres), not an exception
+@njit("void(f8[:, :], f8[:, :], i8[:], i8[:], f8[:], f8[:], f8[:, :], f8[:])", cache=True,
+      error_model="numpy")
 def sphere_pair_geometry(C, B, ia, ib, r, phi, n, inv):
     """Per sphere pair j (centres C[:, ia_j] and B[:, ib_j], d their difference) writes
     `phi_j = |d| - r_j`, `n_j = d / |d|` and `inv_j = 1 / |d|`."""
@@ -32,7 +31,7 @@ def sphere_pair_geometry(C, B, ia, ib, r, phi, n, inv):
 
 
 @njit("void(f8[:, :, :], i8[:], i8[:], i8[:], f8[:, :], f8[:], f8[:, :, :], b1[:, :], "
-      "f8[:, :])", **_COMPILE)
+      "f8[:, :])", cache=True, error_model="numpy")
 def pair_rates(K, pick, ia, ib, n, inv, R, mask, out):
     """Per pair p = pick_j: (phidot, phiddot_0, a) into out[j] (2 + q entries).
 
@@ -65,11 +64,11 @@ def pair_rates(K, pick, ia, ib, n, inv, R, mask, out):
 
 
 @njit("void(i8[:], f8[:, :], f8[:], f8[:, :], i8[:], i8[:, :], f8[:, :], f8[:], f8[:, :], "
-      "f8[:], b1[:], f8[:])", **_COMPILE)
+      "f8[:], b1[:], f8[:])", cache=True, error_model="numpy")
 def write_rows_in_range(local, a_g, c_g, psi_g, member_rows, member_psi, a, c, G, h, off, psi):
     """A culled group's rows into the QP's arrays: every member off (psi NaN) but those in
     range, `local` (indices among the members), whose rows a, c, psi are written with their
-    unit form `G = a / |a|, h = -c / |a|` (|a| = 1 where a = 0; hocbf_drake.qp.unit_rows).
+    unit form `G = a / |a|, h = -c / |a|` (`|a| = 1` where a = 0; hocbf_drake.qp.unit_rows).
 
     member_rows: each member's row; member_psi: its two psi entries.
     """
