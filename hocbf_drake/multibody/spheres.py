@@ -54,7 +54,6 @@ from hocbf_drake.multibody.numeric import PlantState
 __all__ = ["SphereCollision", "SpherePairHOCBF"]
 
 
-
 def _kernels():
     """hocbf_drake.multibody.pair_kernels, imported by the first SphereCollision: numba's
     start-up and the loops' loading (a second or two) only where sphere rows are used."""
