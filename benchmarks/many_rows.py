@@ -346,6 +346,10 @@ def main(argv=None):
             ratios = [np.median(p[name]) / np.median(p["OSCBF filter"]) for p in passes]
             print(f"   {name} / OSCBF, median of each pass: "
                   + " ".join(f"{r:.3f}" for r in ratios))
+        # the goal takes the pooled p90; a pass the machine disturbed shows here
+        tails = [np.percentile(p["546 rows"], 90) / np.median(p["OSCBF filter"]) for p in passes]
+        print("   546 rows p90 / OSCBF's median, each pass: "
+              + " ".join(f"{r:.3f}" for r in tails))
     # the first pass's answers are checked below; every later one must equal them (the QP is
     # strictly convex: one optimum, whatever the warm start)
     first = {name: [np.concatenate([a[i] for a in answers[(name, 0)]]) for i in range(2)]
