@@ -127,6 +127,33 @@ def test_a_force_element_that_reads_v_is_swept_with_the_rest():
         assert np.abs(g_without - C).max() > 1e-2 * np.abs(C).max()  # the spring's part
 
 
+def test_the_sweep_of_one_arm_of_two_moves_that_arm_s_velocities():
+    """Two iiwas in one plant, the model the second's (its v at 7..13 of the plant's): the
+    sweep steps that arm's velocities, and its hand's and joint's rows' slopes equal central
+    differences of their c (as above); the first arm's velocities are left as they were."""
+    from tests.test_multibody_numeric import two_arms
+
+    plant, second = two_arms()
+    mb = MultibodyModel(plant=plant, model_instance=second)
+    hocbfs = [*mb.joint_limit_hocbfs("iiwa_joint_2", class_k=K),
+              mb.point_half_space_hocbf(HAND, normal=[0, 0, 1], plane_point=[0, 0, 0.1],
+                                        class_k=K, name="table")]
+    source = mb.model.row_source(hocbfs, [], model_error=[SampledDataError(
+        period=DT, velocity_slopes="state", samples=2)])
+    first = plant.GetModelInstanceByName("iiwa14")
+    context = mb.model._context
+    plant.SetVelocities(context, first, np.full(7, 0.3))
+    for x in states(iiwa14_control_plant(), 3, seed=27):
+        G, _ = slopes_at(source, mb.model, hocbfs, x)
+        C = np.empty_like(G)
+        for j in range(7):
+            step = np.zeros(14)
+            step[7 + j] = 1e-4
+            C[:, j] = (c_of(mb, hocbfs, x + step) - c_of(mb, hocbfs, x - step)) / 2e-4
+        assert np.abs(G - C).max() <= 1e-6 * np.abs(C).max()
+        assert np.array_equal(plant.GetVelocities(context, first), np.full(7, 0.3))
+
+
 def test_the_state_margin_covers_every_sampled_velocity_error_and_is_nearly_attained(arm):
     """Over |dv_j| <= T a_j + e_v (2000 draws and every vertex): no row falls by more than its
     v part, which the worst vertex reaches to within dv^T H dv + the steps' term; the

@@ -143,6 +143,8 @@ class PlantModel(ModelBase):
         self._forces = MultibodyForces(plant)
         self._zero_vdot = np.zeros(nv)
         self._damping_slopes = self._joint_damping_slopes()
+        self._velocity_basis = np.zeros((self._velocities.size, nv))  # row j: e of the j-th v
+        self._velocity_basis[np.arange(self._velocities.size), self._velocities] = 1.0
         self.num_positions = self._positions.size
         self.num_velocities = self._velocities.size
 
@@ -318,9 +320,10 @@ class PlantState:
         return self.model._B, np.zeros(self.model.num_velocities)
 
     def solve_mass(self, rhs):
-        """M^-1 rhs (rhs: nv or nv x k)."""
-        dynamics = self._dynamics if self._dynamics is not None else self._solve_dynamics()
-        return np.linalg.solve(dynamics[2], rhs)
+        """M^-1 rhs (rhs: nv or nv x k; LAPACK's Cholesky solve, as `_solve`)."""
+        M = (self._dynamics if self._dynamics is not None else self._solve_dynamics())[2]
+        _, solved, info = dposv(M, rhs)
+        return solved if info == 0 else np.linalg.solve(M, rhs)
 
     @property
     def vdot_drift(self):
@@ -364,35 +367,31 @@ class PlantState:
         assert tau0 is not None  # set beside _dynamics
         points = [(*self._point_frames[key], bias, key)
                   for key, (_, _, bias) in self._points.items()]
-        nv = model.num_velocities
         h = self.SLOPE_STEP * np.maximum(1.0, np.abs(self.v))
-        D = np.empty((nv, nv))
-        S = {key: np.empty((3, nv)) for *_, key in points}
         v_all = plant.GetVelocities(context)
-        shifted = np.tile(v_all, (nv, 1))
-        shifted[np.arange(nv), model._velocities] += h
+        shifted = v_all + model._velocity_basis * h[:, None]  # row j: v + h_j e_j
         damping = model._damping_slopes  # gravity the only force element: the forces at v
         if damping is not None:
             plant.CalcForceElementsContribution(context, model._forces)
+        inverse_dynamics, bias_accelerations = [], [[] for _ in points]
         try:
-            for j in range(nv):
-                plant.SetVelocities(context, shifted[j])
+            for v_j in shifted:
+                plant.SetVelocities(context, v_j)
                 if damping is None:
                     plant.CalcForceElementsContribution(context, model._forces)
-                D[:, j] = -plant.CalcInverseDynamics(context, model._zero_vdot, model._forces)[
-                    model._velocities_1d]
-                for frame, point, _, key in points:
-                    S[key][:, j] = plant.CalcBiasTranslationalAcceleration(
-                        context, JacobianWrtVariable.kV, frame, point, world, world)[:, 0]
+                inverse_dynamics.append(
+                    plant.CalcInverseDynamics(context, model._zero_vdot, model._forces))
+                for (frame, point, _, _), out in zip(points, bias_accelerations, strict=True):
+                    out.append(plant.CalcBiasTranslationalAcceleration(
+                        context, JacobianWrtVariable.kV, frame, point, world, world))
         finally:
             plant.SetVelocities(context, v_all)
-        D -= tau0[:, None]
-        D /= h
+        # column j: (tau(v + h_j e_j) - tau(v)) / h_j, tau = -(inverse dynamics at vdot = 0)
+        D = (-np.array(inverse_dynamics)[:, model._velocities_1d].T - tau0[:, None]) / h
         if damping is not None:  # the joints' damping, -d v, held at v in the sweep
             D += damping
-        for _, _, bias, key in points:
-            S[key] -= bias[:, None]
-            S[key] /= h
+        S = {key: (np.concatenate(out, axis=1) - bias[:, None]) / h
+             for (_, _, bias, key), out in zip(points, bias_accelerations, strict=True)}
         _, drift, info = dposv(M, D)
         if info != 0:
             drift = np.linalg.solve(M, D)
@@ -432,8 +431,10 @@ class PlantState:
     def point_slopes(self, frame, p_FQ):
         """The one-sided differences of Jdot_WQ v in each v_j (3 x nv; `velocity_sweep`)
         of a point Q fixed in a frame."""
-        self.point(frame, p_FQ)
-        return self.velocity_sweep()[1][(int(frame.index()), p_FQ)]
+        key = (int(frame.index()), p_FQ)
+        if key not in self._points:
+            self.point(frame, p_FQ)
+        return self.velocity_sweep()[1][key]
 
 
 class PlantRows:
