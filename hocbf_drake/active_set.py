@@ -26,8 +26,9 @@ ill-conditioned set), `solve` returns None and the caller asks a solver.
 Plain Python floats on lists: for the QPs of a controller (n <= ~10
 variables, a dozen rows) this is several times faster than numpy calls on
 2 x 2 arrays. For hundreds of rows with few active (a collision filter),
-`ManyRowsActiveSetQp` takes the same steps on arrays: only the rows of S
-enter the KKT system, and one matrix-vector product checks every row.
+`ManyRowsActiveSetQp` takes the same steps on arrays, each one compiled call
+(hocbf_drake.active_set_kernel): only the rows of S enter the KKT system, and
+one matrix-vector product checks every row.
 """
 
 from bisect import insort
@@ -463,15 +464,23 @@ def _generic_step(qp, rows, h, z0, S):
     return (0, z, clipped, r)
 
 
+def _kernel():
+    """hocbf_drake.active_set_kernel's step, imported by the first ManyRowsActiveSetQp:
+    numba's start-up (about a second) is paid only where many rows are solved."""
+    from hocbf_drake.active_set_kernel import active_set_step
+
+    return active_set_step
+
+
 class ManyRowsActiveSetQp(ActiveSetQp):
     """The steps of ActiveSetQp on arrays, for many rows (hundreds) of which few are active.
 
     `solve` takes G as a num_rows x n array and h as an array (-inf switches a
     row off); each step solves the KKT system of the active rows alone (a k x
-    k Cholesky, k the size of S) and checks every row with one product G z.
-    The k x k system is solved on lists (k is a few rows; numpy's call costs
-    more than the arithmetic). Nothing is generated; the same codes,
-    tolerances and certificate.
+    k Cholesky, k the size of S) and checks every row with one product G z,
+    in one compiled call (hocbf_drake.active_set_kernel: a few microseconds,
+    where a dozen numpy calls on short arrays took about 15). Nothing is
+    generated; the same codes, tolerances and certificate.
 
     With Q diagonal, the point the bound rows clip z0 to is the optimum
     wherever it keeps every given row (KKT: the clipped bounds' multipliers
@@ -482,7 +491,7 @@ class ManyRowsActiveSetQp(ActiveSetQp):
     loop), else from the clipped bounds and the row the clip breaks most.
     """
 
-    compiles = False  # a set's step is a closure over arrays: made on first use, always
+    compiles = False  # a set's step is a closure over the kernel: made on first use, always
 
     def __init__(self, Q, num_rows, bounds=(), *, max_steps=None, **kwargs):
         n = np.asarray(Q).shape[0]
@@ -493,6 +502,7 @@ class ManyRowsActiveSetQp(ActiveSetQp):
         self._bound_matrix = np.array(self._bound_rows, dtype=float).reshape(-1, n)
         self._bound_values = np.array(self._bound_h, dtype=float)
         self._box = self._bound_box(n) if self._diagonal else None
+        self._kernel = _kernel()
 
     def _bound_box(self, n):
         """(low, high) of the box the bound rows make, or None (empty)."""
@@ -545,62 +555,19 @@ class ManyRowsActiveSetQp(ActiveSetQp):
         return G[i]
 
     def _generate(self, S):
-        S = list(S)
-        Q_inv, ptol, dtol = self._Q_inv_array, self._primal_tol, self._dual_tol
-        index = np.array(S, dtype=int)
+        index = np.array(S, dtype=np.int64)
+        Q_inv, ptol, dtol, kernel = self._Q_inv_array, self._primal_tol, self._dual_tol, \
+            self._kernel
 
         def step(G, h, z0):
-            if not S:
-                z = z0
-                lam: list[float] = []
-            else:
-                GS = G.take(index, axis=0)
-                P = GS @ Q_inv
-                lam = _cholesky_solve((P @ GS.T).tolist(), (h.take(index) - GS @ z0).tolist())
-                if isinstance(lam, int):
-                    return (1, lam)
-                low = min(range(len(lam)), key=lam.__getitem__)
-                if lam[low] < -dtol:
-                    return (2, low)
-                z = z0 + np.dot(lam, P)
-            r = G @ z - h
-            if S and abs(r.take(index)).max() > ptol:
-                return (4,)
-            clipped = [max(v, 0.0) for v in lam]
-            worst = int(r.argmin())
-            if worst in S:  # the least residual outside S, then (rows of S are within ptol)
-                outside = r.copy()
-                outside[index] = np.inf
-                worst = int(outside.argmin())
-            if r[worst] < 0.0:  # any violation of a row outside S brings it in
-                return (3, worst, lam, float(r[worst]), z, clipped, r)
-            return (0, z, clipped, r)
+            code, i, r_i, lam, z, r = kernel(G, h, z0, index, Q_inv, ptol, dtol)
+            if code == 0:
+                return (0, z, np.maximum(lam, 0.0).tolist(), r)
+            if code == 3:
+                return (3, i, lam.tolist(), r_i, z, np.maximum(lam, 0.0).tolist(), r)
+            return (4,) if code == 4 else (code, i)
 
         return step
-
-
-def _cholesky_solve(M, rhs):
-    """M^-1 rhs by Cholesky on lists (k x k, k the active rows: a few), or the index a of the
-    first row whose pivot vanishes (d_a <= 1e-12 M_aa: row a depends on the rows before it,
-    as in the generated steps)."""
-    k = len(M)
-    L = [[0.0] * k for _ in range(k)]
-    for a in range(k):
-        La, Ma = L[a], M[a]
-        for b in range(a):
-            Lb = L[b]
-            La[b] = (Ma[b] - sum(La[j] * Lb[j] for j in range(b))) / Lb[b]
-        d = Ma[a] - sum(v * v for v in La[:a])
-        if not d > 1e-12 * Ma[a]:
-            return a
-        La[a] = d ** 0.5
-    w: list[float] = []
-    for a in range(k):
-        w.append((rhs[a] - sum(L[a][j] * w[j] for j in range(a))) / L[a][a])
-    lam = [0.0] * k
-    for a in range(k - 1, -1, -1):
-        lam[a] = (w[a] - sum(L[j][a] * lam[j] for j in range(a + 1, k))) / L[a][a]
-    return lam
 
 
 # -- straight-line code with constants folded: a value is a float or a name -------------

@@ -188,6 +188,55 @@ def test_many_rows_a_row_the_clip_breaks_and_a_coupled_cost_are_stepped_to_the_e
     assert np.abs(reference - np.clip(z0, low, high)).max() > 0.05
 
 
+def test_the_compiled_step_of_a_set_equals_its_kkt_system_solved_by_numpy():
+    """active_set_kernel's step against numpy's solve of the same KKT system, over random
+    sets of 40 rows in 4 variables (coupled Q): its multipliers (to 1e-14 times the system's
+    condition number), z and residuals (1e-12),
+    each code where it applies (2: the most negative multiplier; 3: the most violated row
+    outside S; 0: certified), a row that repeats one of S (1: its index in S), and a set
+    whose point misses a row of S (4)."""
+    from hocbf_drake.active_set_kernel import active_set_step
+
+    rng = np.random.default_rng(8)
+    n, rows = 4, 40
+    A = rng.normal(size=(n, n))
+    Q_inv = np.linalg.inv(A @ A.T + np.eye(n))
+    codes = set()
+    for _ in range(300):
+        G = rng.normal(size=(rows, n))
+        G /= np.linalg.norm(G, axis=1)[:, None]
+        h, z0 = rng.normal(size=rows) - rng.choice([0.0, 3.0]), rng.normal(size=n)
+        S = np.sort(rng.choice(rows, rng.integers(0, n + 1), replace=False))
+        code, i, r_i, lam, z, r = active_set_step(G, h, z0, S, Q_inv, 1e-10, 1e-10)
+        GS = G[S]
+        K = GS @ Q_inv @ GS.T
+        expected = np.linalg.solve(K, h[S] - GS @ z0) if S.size else lam
+        condition = np.linalg.cond(K) if S.size else 1.0  # rounding grows with it
+        np.testing.assert_allclose(lam, expected, rtol=0.0, atol=1e-14 * condition * (
+            1.0 + abs(expected).max(initial=0.0)))
+        codes.add(code)
+        if S.size and expected.min() < -1e-10:
+            assert code == 2 and i == int(np.argmin(expected))
+            continue
+        np.testing.assert_allclose(z, z0 + Q_inv @ GS.T @ lam, rtol=0.0, atol=1e-12)
+        np.testing.assert_allclose(r, G @ z - h, rtol=0.0, atol=1e-12)
+        outside = np.setdiff1d(np.arange(rows), S)
+        worst = outside[np.argmin(r[outside])]
+        if r[worst] < 0.0:
+            assert (code, i, r_i) == (3, worst, r[worst])
+        else:
+            assert code == 0
+    assert codes == {0, 2, 3}
+    G = rng.normal(size=(rows, n))
+    G[7] = G[3]  # row 7 repeats row 3: its pivot vanishes
+    code, i, *_ = active_set_step(G, rng.normal(size=rows), np.zeros(n), np.array([1, 3, 7]),
+                                  Q_inv, 1e-10, 1e-10)
+    assert (code, i) == (1, 2)
+    code, *_ = active_set_step(G, np.zeros(rows), np.zeros(n), np.array([2]),  # exact: r_2 = 0
+                               Q_inv, -1.0, 1e-10)  # a negative tolerance: every row misses
+    assert code == 4
+
+
 def test_many_rows_that_contradict_are_never_certified_and_the_qp_says_infeasible():
     # 58 rows the clipped nominal keeps, and z_0 >= 0.5 beside -z_0 >= 0.5
     rng = np.random.default_rng(5)

@@ -373,7 +373,8 @@ class PlantState:
         damping = model._damping_slopes  # gravity the only force element: the forces at v
         if damping is not None:
             plant.CalcForceElementsContribution(context, model._forces)
-        inverse_dynamics, bias_accelerations = [], [[] for _ in points]
+        inverse_dynamics: list[np.ndarray] = []
+        bias_accelerations: list[list[np.ndarray]] = [[] for _ in points]
         try:
             for v_j in shifted:
                 plant.SetVelocities(context, v_j)
