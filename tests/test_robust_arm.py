@@ -465,16 +465,23 @@ def test_add_safety_filter_fits_the_estimator_to_the_filter():
     (1 + actuation_delay) dt after its next period, plus a discrete plant's step; its
     period must be dt (refused by name otherwise). With a delay it reads the control
     through a one-period hold: at every sample what the plant got, the filter's control
-    of a period before (a changing nominal, so the two differ)."""
-    def built(horizon, *, delay=0, period=0.05, plant_step=0.0):
+    of a period before (a changing nominal, so the two differ). The plant's step is found
+    through the hold and through a Diagram that exports the plant's actuation."""
+    def built(horizon, *, delay=0, period=0.05, plant_step=0.0, wrapped=False):
         builder = DiagramBuilder()
-        plant = builder.AddSystem(chain_plant(1, time_step=plant_step))
+        inner = DiagramBuilder() if wrapped else builder
+        plant = inner.AddSystem(chain_plant(1, time_step=plant_step))
         mb = MultibodyModel(plant=chain_plant(1), u_min=-30.0, u_max=30.0)
         (upper,) = mb.joint_limit_hocbfs("joint0", lower=-np.inf, upper=0.5,
                                          class_k=[ClassK.linear(10.0), ClassK.linear(20.0)])
         push = builder.AddSystem(TrajectorySource(PiecewisePolynomial.FirstOrderHold(
             [0.0, 1.0], [[0.0, 20.0]])))
-        actuation = plant.get_actuation_input_port()
+        actuation, state = plant.get_actuation_input_port(), plant.get_state_output_port()
+        if wrapped:  # the plant inside a Diagram that exports its ports
+            inner.ExportInput(actuation, "actuation")
+            inner.ExportOutput(state, "state")
+            station = builder.AddSystem(inner.Build())
+            actuation, state = station.get_input_port(0), station.get_output_port(0)
         if delay:  # the plant gets each control a period late
             hold = builder.AddSystem(ZeroOrderHold(0.05, 1))
             builder.Connect(hold.get_output_port(), actuation)
@@ -482,7 +489,7 @@ def test_add_safety_filter_fits_the_estimator_to_the_filter():
         observer = MomentumObserver(model=mb.model, period=period, gain=20.0, rate_bound=5.0,
                                     initial_bound=5.0, horizon=horizon)
         add_safety_filter(builder, model=mb.model, hocbfs=[upper], dt=0.05,
-                          plant_state_port=plant.get_state_output_port(),
+                          plant_state_port=state,
                           plant_actuation_port=actuation,
                           nominal_control_port=push.get_output_port(), actuation_delay=delay,
                           infeasibility_policy="hold", estimator=observer)
@@ -494,6 +501,14 @@ def test_add_safety_filter_fits_the_estimator_to_the_filter():
         built(0.05, delay=1)
     with pytest.raises(ValueError, match=r"a plant step of 0.001 s more: .* horizon=0.051"):
         built(0.05, plant_step=0.001)
+    # the plant's step found behind a Diagram that exports its actuation, behind the hold
+    with pytest.raises(ValueError, match=r"a plant step of 0.001 s more: .* horizon=0.051"):
+        built(0.05, plant_step=0.001, wrapped=True)
+    with pytest.raises(ValueError, match=r"a plant step of 0.001 s more: .* horizon=0.101"):
+        built(0.1, delay=1, plant_step=0.001)
+    with pytest.raises(ValueError, match=r"a plant step of 0.002 s more: .* horizon=0.102"):
+        built(0.1, delay=1, plant_step=0.002, wrapped=True)
+    built(0.102, delay=1, plant_step=0.002, wrapped=True)  # enough: no error
     with pytest.raises(ValueError, match=r"the estimator's period 0.025 s is not the "
                                          r"filter's dt=0.05 s"):
         built(0.05, period=0.025)

@@ -43,6 +43,7 @@ __all__ = [
     "add_safety_filter",
     "add_safety_filter_loggers",
     "connected_output",
+    "plant_step",
     "simulate_safety_filter",
 ]
 
@@ -58,6 +59,39 @@ def connected_output(builder, input_port):
 
 def _port_label(port):
     return f"{port.get_system().get_name()!r}.{port.get_name()!r}"
+
+
+def plant_step(builder: DiagramBuilder, input_port: InputPort) -> float:
+    """The time step of the discrete MultibodyPlant the control fed to `input_port` reaches,
+    0.0 if none (a continuous plant, or a system that is no plant).
+
+    The signal is followed into the Diagrams that export the port and on from
+    any other system through what its outputs connect to (a delay's hold, a
+    driver; in `builder`, or inside the Diagram it was exported from); where
+    it reaches several plants, the largest step.
+    """
+    def downstream(connections):
+        out: dict[int, list] = {}
+        for (system, index), (source, _) in connections.items():
+            out.setdefault(id(source), []).append((system, index))
+        return out
+
+    todo = [(input_port.get_system(), input_port.get_index(),
+             downstream(builder.connection_map()))]
+    seen, steps = set(), []
+    while todo:
+        system, index, inside = todo.pop()
+        if (id(system), int(index)) in seen:
+            continue
+        seen.add((id(system), int(index)))
+        if isinstance(system, MultibodyPlant):
+            steps.append(system.time_step())
+        elif isinstance(system, Diagram):
+            connections = downstream(system.connection_map())
+            todo.extend((s, i, connections) for s, i in system.GetInputPortLocators(index))
+        else:
+            todo.extend((s, i, inside) for s, i in inside.get(id(system), ()))
+    return max(steps, default=0.0)
 
 
 def add_safety_filter(builder: DiagramBuilder, *, model: ModelBase, hocbfs: Sequence[Barrier],
@@ -94,9 +128,11 @@ def add_safety_filter(builder: DiagramBuilder, *, model: ModelBase, hocbfs: Sequ
             joins `model_error`); or None. Its period must be dt, and its
             bound must cover the time until the control chosen with it stops
             acting: `horizon` >= `filter_horizon(dt, actuation_delay=,
-            plant_step=)`, the step that of a discrete MultibodyPlant (the
-            filter reads the estimate a period after it is made: Drake's
-            simultaneous updates). With `actuation_delay=1` it reads the control through
+            plant_step=)`, the step that of the discrete MultibodyPlant the
+            actuation port leads to (`plant_step`: through Diagrams that
+            export it and systems between, a delay's hold) (the filter reads
+            the estimate a period after it is made: Drake's simultaneous
+            updates). With `actuation_delay=1` it reads the control through
             a one-period hold (what the plant got).
         **controller_kwargs: further HocbfClfController arguments (clfs,
             control_weight, infeasibility_policy, check_initial_state, solver,
@@ -158,8 +194,7 @@ def add_safety_filter(builder: DiagramBuilder, *, model: ModelBase, hocbfs: Sequ
                                     use_nominal_control=True, **controller_kwargs)
     delay = controller_kwargs.get("actuation_delay", 0)  # 0 or 1: the controller checked it
     if estimator is not None:
-        plant = plant_actuation_port.get_system()  # a discrete MultibodyPlant's step, or 0
-        step = plant.time_step() if isinstance(plant, MultibodyPlant) else 0.0
+        step = plant_step(builder, plant_actuation_port)
         needed = filter_horizon(dt, actuation_delay=delay, plant_step=step)
         if estimator.horizon < needed - 1e-12:
             raise ValueError(
