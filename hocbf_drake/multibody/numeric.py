@@ -650,12 +650,15 @@ class PlantRows:
         G = np.full(w.shape, np.nan)
         rows, k_at, psi_at = self._power_slopes
         if rows.size:  # eq. (18)'s c: J_b vdot_0, alpha_1'(b) bdot, alpha_2(psi_1) in each v_j
-            kk, pp, W = np.take(k, k_at), np.take(psi, psi_at), w.take(rows, axis=0)
-            p2, q2, psi1 = kk[:, 2:3], kk[:, 3:4], pp[:, 1:2]
-            alpha2 = p2 * W if not (q2 != 1.0).any() else (
-                power_arrays(psi1 + h * W, p2, q2) - power_arrays(psi1, p2, q2)) / h
-            G[rows] = W @ drift + power_jet_arrays(pp[:, 0], kk[:, 0], kk[:, 1])[1][:, None] * W
-            G[rows] += alpha2
+            kk, W = k.take(k_at), w.take(rows, axis=0)
+            if not (kk[:, 1::2] != 1.0).any():  # linear: alpha_1'(b) = p_1, alpha_2' = p_2
+                G[rows] = W @ drift + (kk[:, 0:1] + kk[:, 2:3]) * W
+            else:
+                pp = np.take(psi, psi_at)
+                p2, q2, psi1 = kk[:, 2:3], kk[:, 3:4], pp[:, 1:2]
+                alpha2 = (power_arrays(psi1 + h * W, p2, q2) - power_arrays(psi1, p2, q2)) / h
+                G[rows] = W @ drift + alpha2 + power_jet_arrays(
+                    pp[:, 0], kk[:, 0], kk[:, 1])[1][:, None] * W
         for i, bias_slopes in self._bias_slopes:  # Jdot_b v + kappa_t
             G[i] += bias_slopes(state)
         for i in self._general_slopes:
