@@ -520,6 +520,7 @@ def test_add_safety_filter_fits_the_estimator_to_the_filter():
     root = simulator.get_mutable_context()
     got, read, filtered = [], [], []
     controller = diagram.GetSubsystemByName("safety_filter")
+    assert controller.actuation_delay == 1
     for k in range(1, 12):
         simulator.AdvanceTo(0.05 * k + 0.01)
         got.append(plant.get_actuation_input_port().Eval(plant.GetMyContextFromRoot(root)))

@@ -192,7 +192,7 @@ def add_safety_filter(builder: DiagramBuilder, *, model: ModelBase, hocbfs: Sequ
             controller_kwargs.get("model_error")), estimate]
     controller = HocbfClfController(model=model, hocbfs=hocbfs, dt=dt,
                                     use_nominal_control=True, **controller_kwargs)
-    delay = controller_kwargs.get("actuation_delay", 0)  # 0 or 1: the controller checked it
+    delay = controller.actuation_delay
     if estimator is not None:
         step = plant_step(builder, plant_actuation_port)
         needed = filter_horizon(dt, actuation_delay=delay, plant_step=step)

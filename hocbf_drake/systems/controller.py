@@ -374,6 +374,11 @@ class HocbfClfController(LeafSystem):
         return self._model
 
     @property
+    def actuation_delay(self) -> int:
+        """0, or 1: the plant applies each control a period after it is chosen."""
+        return self._delay
+
+    @property
     def intersample(self) -> IntersampleMargin | None:
         """The IntersampleMargin of option intersample="interval", or None."""
         return self._intersample
