@@ -375,7 +375,7 @@ class HocbfClfController(LeafSystem):
 
     @property
     def actuation_delay(self) -> int:
-        """0, or 1: the plant applies each control a period after it is chosen."""
+        """The periods from choosing a control to the plant applying it (0 or 1)."""
         return self._delay
 
     @property
