@@ -12,12 +12,16 @@ from L_v, and from each row's own slopes in v at the state), the two the
 campaign's estimator filter keeps (the estimate's port and that margin), a
 payload (the cone program: Clarabel), and a point mass of unknown mass at a
 known point (the exact rows: two rotated cones per row, Clarabel), each as
-a ratio to the nominal update
-in the same run, interleaved (each pass times every form once) so that the
-machine's load falls on all alike. Goals (issue 19): robust rows <= 2x a
-nominal update, a cone program <= 4x.
+a ratio to the nominal update in the same run. The forms are interleaved in
+blocks of `--block` states (the order rotated from block to block), each
+block timing every form on the same states a few milliseconds apart; the
+ratio printed is the median over the blocks of each block's ratio to the
+nominal's (the machine's speed swings within a second here, so a ratio of
+two timings taken apart moves by a third), beside the median time of each
+form over the blocks. Goals (issue 19): robust rows <= 2x a nominal update,
+a cone program <= 4x.
 
-    python benchmarks/robust_update.py [--states 200] [--repeats 5]
+    python benchmarks/robust_update.py [--states 200] [--repeats 5] [--block 10]
 """
 
 import argparse
@@ -53,6 +57,7 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--states", type=int, default=200)
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--block", type=int, default=10, help="states per interleaved block")
     args = parser.parse_args(argv)
     config = scenario.ArmConfig(filter="robust")
     plant = scenario.control_plant(config)
@@ -89,30 +94,38 @@ def main(argv=None):
             controller.GetInputPort(port_name).FixValue(
                 ctx, np.concatenate([np.zeros(7), np.full(7, 1.0)]))
         timers[name] = (controller, ctx)
-    passes = {(name, kind): [] for name in FORMS for kind in nominals}
+    blocks = [slice(i, i + args.block) for i in range(0, len(states), args.block)]
+    times = {(name, kind): [] for name in FORMS for kind in nominals}  # µs per update, per block
+    names = list(FORMS)
+    turn = 0
     for _ in range(args.repeats):
         for kind, nominal in nominals.items():
-            for name, (controller, ctx) in timers.items():
-                state, nominal_port = controller.get_state_input_port(), \
-                    controller.get_nominal_control_input_port()
-                start = time.perf_counter()
-                for x, u in zip(states, nominal, strict=True):
-                    state.FixValue(ctx, x)
-                    nominal_port.FixValue(ctx, u)
-                    controller.EvalUniquePeriodicDiscreteUpdate(ctx)
-                passes[name, kind].append((time.perf_counter() - start) / len(states) * 1e6)
+            for block in blocks:
+                turn += 1
+                for name in names[turn % len(names):] + names[:turn % len(names)]:
+                    controller, ctx = timers[name]
+                    state, nominal_port = controller.get_state_input_port(), \
+                        controller.get_nominal_control_input_port()
+                    start = time.perf_counter()
+                    for x, u in zip(states[block], nominal[block], strict=True):
+                        state.FixValue(ctx, x)
+                        nominal_port.FixValue(ctx, u)
+                        controller.EvalUniquePeriodicDiscreteUpdate(ctx)
+                    times[name, kind].append(
+                        (time.perf_counter() - start) / len(states[block]) * 1e6)
     print(f"load average {os.getloadavg()[0]:.2f}; {len(states)} states x {args.repeats} "
-          "passes, interleaved")
+          f"passes, blocks of {args.block} interleaved")
     print(f"{'form':26s}" + "".join(f" {kind + ' (µs)':>13s} {'/ nominal':>10s}"
                                     for kind in nominals))
     for name in FORMS:
         cells = ""
         for kind in nominals:
-            median = statistics.median(passes[name, kind])
-            cells += f" {median:13.0f} {median / statistics.median(passes['nominal', kind]):10.2f}"
+            ratios = np.array(times[name, kind]) / np.array(times["nominal", kind])
+            cells += (f" {statistics.median(times[name, kind]):13.0f}"
+                      f" {statistics.median(ratios):10.2f}")
         goal = "goal <= 4x" if "cone" in name else ("" if name == "nominal" else "goal <= 2x")
         print(f"{name:26s}{cells}   {goal}")
-    return passes
+    return times
 
 
 if __name__ == "__main__":
