@@ -152,3 +152,23 @@ def test_the_campaigns_gain_cap_costs_the_bound_a_seventh_and_uncapped_it_holds_
     later = t > 0.1
     cost = np.median(bound[later], axis=0) / np.median(bound_inf[later], axis=0)
     assert ((cost > 1.1) & (cost < 1.2)).all()
+
+
+def test_the_rate_bound_is_the_payload_free_cost_and_a_payload_needs_it():
+    """benchmarks/rate_bound_cost.py's findings, on 2 s runs of the campaign's noisy, delayed
+    draws: payload-free (case 3, 0+[0,4] kg), the estimator's tracking over the nominal
+    filter's more than halves with a quarter of the rate bound (measured 3.90 and 1.58), its
+    bound holding either way; with the payload drawn (case 7, 4+[0,4] kg), the full rate
+    bound holds at every plant step and a quarter of it fails (at 10 steps)."""
+    from benchmarks.rate_bound_cost import tracking
+    from hocbf_drake.scenarios.robust_campaign import draw_cases
+
+    free = draw_cases(4, payload_scale=0.0)[3]
+    assert free.payload_mass == 0.0 and free.delay_steps == 1 and free.velocity_noise > 0
+    full, quarter = (tracking(free, scale, 2.0) for scale in (1.0, 0.25))
+    assert full[2] > 2.0 * quarter[2] and quarter[2] > 1.0, (full, quarter)
+    assert full[4] == 0 and quarter[4] == 0
+    loaded = draw_cases(8)[7]
+    assert loaded.payload_mass > 0.0 and loaded.delay_steps == 1
+    assert tracking(loaded, 1.0, 2.0)[4] == 0
+    assert tracking(loaded, 0.25, 2.0)[4] > 0
