@@ -39,15 +39,11 @@ from hocbf_drake.scenarios.robust_campaign import SETTINGS, draw_cases, label
 
 def tracking(case, scale, duration):
     """(setting, scale, estimator tracking / nominal's, its least barrier, bound failures)."""
-    rms = {}
-    for name in ("nominal", "estimator"):
-        config = case.config(name, duration)
-        if name == "estimator":
-            config = dataclasses.replace(config, observer_rate=config.observer_rate * scale)
-        summary = outcome(*run(config, nominal_margins=False))
-        rms[name] = summary
-    estimator = rms["estimator"]
-    return (case.setting, scale, estimator["tracking_rms"] / rms["nominal"]["tracking_rms"],
+    nominal = outcome(*run(case.config("nominal", duration), nominal_margins=False))
+    config = case.config("estimator", duration)
+    estimator = outcome(*run(dataclasses.replace(
+        config, observer_rate=config.observer_rate * scale), nominal_margins=False))
+    return (case.setting, scale, estimator["tracking_rms"] / nominal["tracking_rms"],
             estimator["min_barrier"], estimator["estimate_bound_failures"])
 
 
