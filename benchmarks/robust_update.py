@@ -9,7 +9,9 @@ bind for some payload). The median update time (µs) with no model error, an add
 torque box, the same with a viscous part, an estimate's port, a sampled-data
 margin (stated Lipschitz constants, as the scenario caches them; its v part
 from L_v, and from each row's own slopes in v at the state), the two the
-campaign's estimator filter keeps (the estimate's port and that margin), a
+campaign's estimator filter keeps (the estimate's port and that margin; and
+with the payload's jumps bounded apart, as the campaign's since 2026-12-21:
+a cone program), a
 payload (the cone program: Clarabel), and a point mass of unknown mass at a
 known point (the exact rows: two rotated cones per row, Clarabel), each as
 a ratio to the nominal update in the same run. The forms are interleaved in
@@ -44,6 +46,7 @@ FORMS = {
     "sampled data": "lipschitz",
     "sampled data, state slopes": "state",
     "estimator filter": "estimator",
+    "estimator, jumps (cone program)": "jumps",
     "payload (cone program)": [PayloadError(scenario.PAYLOAD_FRAME, mass_max=5.0,
                                             com_lower=[-0.1, -0.1, 0.05],
                                             com_upper=[0.1, 0.1, 0.25], com_radius=0.1)],
@@ -78,11 +81,17 @@ def main(argv=None):
         held = -plant.CalcGravityGeneralizedForces(context)
         nominals["holds"].append(held + rng.normal(0, 5, 7))
         nominals["pushes"].append(np.clip(held + rng.uniform(-60, 60, 7), -limit, limit))
+    # the control of the period before (what the jumps' cones are centred on): the nominal
+    # less a step of N(0, 1) N m per joint, as the campaign's noisy control steps
+    before = {kind: [u - rng.normal(0, 1, 7) for u in us] for kind, us in nominals.items()}
     timers = {}
     for name, errors in FORMS.items():
-        if errors == "estimator":  # the campaign's: an estimate's port, the state's slopes
-            errors = [EstimatedTorqueError(), *scenario.model_errors(scenario.ArmConfig(
-                filter="estimator", velocity_noise=0.01, velocity_slopes="state"), plant)]
+        if errors in ("estimator", "jumps"):  # the campaign's: an estimate, the state's slopes
+            estimator = scenario.ArmConfig(filter="estimator", velocity_noise=0.01,
+                                           velocity_slopes="state", payload_mass_max=4.0)
+            jumps = scenario.payload_set(estimator) if errors == "jumps" else None
+            errors = [EstimatedTorqueError(jumps=jumps),
+                      *scenario.model_errors(estimator, plant)]
         elif isinstance(errors, str):  # the sampled-data margin, its v part as named
             errors = scenario.model_errors(scenario.ArmConfig(
                 filter="estimator", velocity_noise=0.01, velocity_slopes=errors), plant)
@@ -106,10 +115,13 @@ def main(argv=None):
                     controller, ctx = timers[name]
                     state, nominal_port = controller.get_state_input_port(), \
                         controller.get_nominal_control_input_port()
+                    last = ctx.get_mutable_discrete_state(0)  # the control held
                     start = time.perf_counter()
-                    for x, u in zip(states[block], nominal[block], strict=True):
+                    for x, u, u_before in zip(states[block], nominal[block],
+                                              before[kind][block], strict=True):
                         state.FixValue(ctx, x)
                         nominal_port.FixValue(ctx, u)
+                        last.SetFromVector(u_before)
                         controller.EvalUniquePeriodicDiscreteUpdate(ctx)
                     times[name, kind].append(
                         (time.perf_counter() - start) / len(states[block]) * 1e6)

@@ -75,6 +75,7 @@ from pydrake.solvers import ClarabelSolver, MathematicalProgram
 from pydrake.symbolic import Variable
 
 __all__ = [
+    "CONTROL_HISTORY",
     "AdditiveError",
     "EstimatedTorqueError",
     "ModelErrorCheck",
@@ -85,6 +86,8 @@ __all__ = [
     "best_robust_row",
     "check_model_error",
     "effort_factor",
+    "jump_bound",
+    "jump_terms",
     "lukacs_cones",
     "mass_cubics",
     "mass_polynomials",
@@ -158,6 +161,12 @@ class AdditiveError:
         return bound, gain
 
 
+#: The row source's input of the controller's last outputs, newest first (1 + age +
+#: actuation_delay of them, k x q; the last the control the estimate's period held): what
+#: an EstimatedTorqueError with jumps reads.
+CONTROL_HISTORY = "previous_controls"
+
+
 @dataclass(frozen=True)
 class EstimatedTorqueError:
     """A joint-torque error known as an estimate r and a bound E of its error, per step.
@@ -165,11 +174,37 @@ class EstimatedTorqueError:
     The controller gets an input port `port` of 2 nv values (r, then E);
     the row is tightened by `-w M^-1 r + sum_j |(w M^-1)_j| E_j`. Numeric route.
 
+    With `jumps`, E covers the torque error's smooth motion only and its
+    jumps at the control's steps are bounded apart (an observer with the
+    same `jumps`, hocbf_drake.systems.MomentumObserver): for a payload of
+    the set the torque error is affine in the control at a state, so a step
+    Delta u of the control moves it by what `payload_cones` bounds with
+    `Delta u` in place of u's affine terms (`jump_terms`). The steps since
+    the control the estimate's period held (`age + actuation_delay` the
+    controller already made, and the one it is choosing) then move it by
+    that map of their sum, `u - u_held` (the map taken at the row's state,
+    as the payload's cones are), and the row adds the cones `t >= |E_k (u -
+    u_held)|` (a cone program), at most the sum of the steps' own bounds.
+
     Args:
         port: the name of the controller's input port.
+        jumps: the PayloadError whose torque error jumps with the control, or None.
+        age: the periods from the estimate's sample to the controller's update
+            that reads it (1: an observer updating with the filter, Drake's
+            simultaneous discrete updates; 0: `MomentumObserver(current=True)`),
+            which with the actuation delay makes the number of steps made since.
     """
 
     port: str = "torque_error_estimate"
+    jumps: "PayloadError | None" = None
+    age: int = 1
+
+    def __post_init__(self):
+        if self.jumps is not None and not isinstance(self.jumps, PayloadError):
+            raise ValueError(f"EstimatedTorqueError jumps={self.jumps!r} must be a "
+                             "PayloadError or None")
+        if self.age not in (0, 1) or isinstance(self.age, bool):
+            raise ValueError(f"EstimatedTorqueError age={self.age!r} must be 0 or 1 (periods)")
 
 
 @dataclass(frozen=True)
@@ -497,6 +532,33 @@ def payload_cones(state, error, frame, w, torque=None):
         const = const + k * torque_reach(Minv_J[:, 3:].T, *torque) + c2 * torque_reach(
             Minv_J[:, :3].T, *torque)
     return np.column_stack([k, c2]), const, [(E1, e1), (E2, e2)]
+
+
+def jump_terms(state, error, frame, w):
+    """How far a step of the control moves each row through a payload's torque error.
+
+    For one payload of the set the torque error at a state is affine in u
+    (`payload_cones`: `-beta_i . Lambda e_c(u)` and the couple `I alpha(u)`,
+    e_c and alpha affine in u, the spin terms free of it), so a step `Delta
+    u` moves row i by at most `coef_i . (|E1 Delta u|, |E2 Delta u|)`: the
+    cones' own bound, with their matrices and coefficients and without the
+    constant. (With `w` = M's rows, the rows are the joint torques
+    themselves: `w M^-1 = I`.)
+
+    Returns:
+        (coef, E1, E2): coef rows x 2; E1, E2 3 x q.
+    """
+    coef, _, ((E1, _), (E2, _)) = payload_cones(state, error, frame, w)
+    return coef, E1, E2
+
+
+def jump_bound(coef, E1, E2, steps):
+    """Each row's bound on its move over the control's steps (`jump_terms`): `sum_s coef .
+    (|E1 s|, |E2 s|)`, steps an array of k steps (k x q)."""
+    steps = np.asarray(steps, dtype=float).reshape(-1, E1.shape[1])
+    norms = np.column_stack([np.linalg.norm(steps @ E1.T, axis=1),
+                             np.linalg.norm(steps @ E2.T, axis=1)])
+    return coef @ norms.sum(axis=0)
 
 
 def _point_kinematics(state, frame, point):

@@ -17,7 +17,9 @@ Lorentz cones per row and two more variables (hocbf_drake.robust.lukacs_cones).
 
 Both run Clarabel on MathematicalPrograms built once (RobustSocp one,
 MassSocp one per number of rows in play; only `UpdateCoefficients` per
-step). Each answer is checked with the margins
+step), and neither where the nominal control is inside the bound and keeps
+every row with its exact margins: it is then the answer (the cost's
+minimum; solver "active_set", the empty set's KKT point). Each answer is checked with the margins
 themselves: each row's margin is recomputed at u (the cones' norms; the
 mass's worst case over [0, 1]), so a row reported to hold holds for every
 payload of the set, whatever else the solver returned.
@@ -197,6 +199,14 @@ class RobustSocp:
         def margins_at(u):
             norms = np.array([np.linalg.norm(E @ u + e) for E, e in cones])
             return np.where(on, (a @ u + c - coef @ norms) / norm, inf), norms
+        margins, norms = margins_at(u_nom)
+        low, high = self._program._u_min, self._program._u_max
+        if margins.min(initial=inf) >= 0.0 and np.all(u_nom >= low) and np.all(u_nom <= high):
+            # a nominal inside the bound that keeps every row, cones and all: the answer
+            return QpResult(z=u_nom.tolist(), residual=np.concatenate(
+                [margins, _bound_rows(u_nom, low, high)]).tolist(), status=QpStatus.SOLVED,
+                solver="active_set", polished=True, reason="", num_controls=q,
+                num_barriers=nb, active_tolerance=1e-9), norms
         return self._program.solve(u_nom, margins_at)
 
     def solve_rows(self, rows, on, u_nominal):

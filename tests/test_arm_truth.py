@@ -14,6 +14,7 @@ from hocbf_drake.scenarios.arm import (
     ArmConfig,
     estimate_check,
     estimate_steps,
+    outcome,
     run,
     torque_error,
 )
@@ -126,20 +127,23 @@ def test_the_estimate_from_the_positions_holds_on_one_clock_and_fails_on_two():
     assert check["estimate_bound_failures"] > 10 and check["estimate_bound_slack"] < -1.0
 
 
-def test_the_campaigns_gain_cap_costs_the_bound_a_seventh_and_uncapped_it_holds_too():
+def test_the_campaigns_gain_cap_costs_the_bound_two_fifths_and_uncapped_it_holds_too():
     """The robust campaign's noisy, delayed case (its estimator: the momentum from the
     positions, K_O at most 200 1/s): the bound holds at every plant step, capped and
     uncapped (K_O = inf, the one-period estimate, what `bound_optimal_gains` gives with no
-    noise in the momentum); the cap costs its bound 1.14 times the uncapped one's (median
-    per joint, t > 0.1 s). Before the bound covered the period the control chosen with it
-    acts in (`MomentumObserver(horizon=)`), the uncapped bound failed here in the first
-    periods, the first control's jump from rest. The campaign still caps K_O: uncapped,
-    the bound fails in 108 of its 176 seed-0 runs, by up to 21 N m."""
+    noise in the momentum); the cap costs its bound 1.41 times the uncapped one's (median
+    per joint, t > 0.1 s; 1.14 before the jumps were bounded apart, 2026-12-21: the
+    capped estimate carries each jump's bound over several periods). Before the bound
+    covered the period the control chosen with it acts in (`MomentumObserver(horizon=)`),
+    the uncapped bound failed here in the first periods, the first control's jump from
+    rest. The campaign still caps K_O: uncapped, the bound failed in 108 of its 176 seed-0
+    runs, by up to 21 N m, at the former rates; with the jumps bounded apart, by 0.005 N
+    m at 5 plant steps in 2 of the first 8 noisy payload draws (seed 0, 2026-12-21)."""
     from hocbf_drake.scenarios.robust_campaign import OBSERVERS, draw_cases
 
     case = draw_cases(4)[3]  # 0+[0,4] kg, a one-period delay, +-0.01 rad/s of noise
     assert (case.delay_steps, case.velocity_noise) == (1, 0.01)
-    assert OBSERVERS[True] == ("positions", 6.0, 200.0)
+    assert OBSERVERS[True] == ("positions", 0.3, 200.0)
     capped = case.config("estimator", 0.3)
     assert capped.observer_gain == 200.0
     result, parts, _ = run(capped, nominal_margins=False)
@@ -151,24 +155,27 @@ def test_the_campaigns_gain_cap_costs_the_bound_a_seventh_and_uncapped_it_holds_
     assert (np.abs(tau - r) <= bound_inf).all()  # measured: least slack 0.45 N m
     later = t > 0.1
     cost = np.median(bound[later], axis=0) / np.median(bound_inf[later], axis=0)
-    assert ((cost > 1.1) & (cost < 1.2)).all()
+    assert ((cost > 1.3) & (cost < 1.5)).all()
 
 
-def test_the_rate_bound_is_the_payload_free_cost_and_a_payload_needs_it():
+def test_the_jumps_bounded_apart_are_the_payload_free_gain_and_a_payload_needs_them():
     """benchmarks/rate_bound_cost.py's findings, on 2 s runs of the campaign's noisy, delayed
-    draws: payload-free (case 3, 0+[0,4] kg), the estimator's tracking over the nominal
-    filter's more than halves with a quarter of the rate bound (measured 3.90 and 1.58), its
-    bound holding either way; with the payload drawn (case 7, 4+[0,4] kg), the full rate
-    bound holds at every plant step and a quarter of it fails (at 10 steps)."""
-    from benchmarks.rate_bound_cost import tracking
+    draws: payload-free (case 3, 0+[0,4] kg), the campaign's estimator (the jumps bounded
+    apart, read at its own sample) tracks at less than half the former estimator's cost
+    over the nominal filter (its rate bound covering the jumps, read a period late:
+    measured 3.90 and 1.63), both bounds holding; with the payload drawn (case 7, 4+[0,4]
+    kg) its bound holds at every plant step, and the same observer without the jumps'
+    bounds fails (at 1660 plant steps)."""
+    from benchmarks.rate_bound_cost import estimator_config, tracking
     from hocbf_drake.scenarios.robust_campaign import draw_cases
 
     free = draw_cases(4, payload_scale=0.0)[3]
     assert free.payload_mass == 0.0 and free.delay_steps == 1 and free.velocity_noise > 0
-    full, quarter = (tracking(free, scale, 2.0) for scale in (1.0, 0.25))
-    assert full[2] > 2.0 * quarter[2] and quarter[2] > 1.0, (full, quarter)
-    assert full[4] == 0 and quarter[4] == 0
+    former, now = tracking(free, "former", 2.0), tracking(free, 1.0, 2.0)
+    assert former[2] > 2.0 * now[2] and now[2] > 1.0, (former, now)
+    assert former[4] == 0 and now[4] == 0
     loaded = draw_cases(8)[7]
     assert loaded.payload_mass > 0.0 and loaded.delay_steps == 1
     assert tracking(loaded, 1.0, 2.0)[4] == 0
-    assert tracking(loaded, 0.25, 2.0)[4] > 0
+    config = dataclasses.replace(estimator_config(loaded, 1.0, 2.0), observer_jumps=False)
+    assert outcome(*run(config, nominal_margins=False))["estimate_bound_failures"] > 0

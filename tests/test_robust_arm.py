@@ -533,6 +533,37 @@ def test_add_safety_filter_fits_the_estimator_to_the_filter():
     assert np.abs(np.array(read) - np.array(filtered)).max() > 0.5
 
 
+def test_the_delay_predictor_takes_the_estimated_torque_error_in():
+    """With an EstimatedTorqueError the state one period ahead is Heun's rule on the plant's
+    own dynamics with the estimate r applied as a generalised force (Drake's time
+    derivatives, not the controller's model); without one, with none. The campaign's
+    held-out draws (seed 1) broke the table barrier by up to 2e-3 in 2 of its 176
+    estimator runs with a delay before: the payload's torque, which the prediction left
+    out, moved the predicted state."""
+    plant = iiwa14_control_plant()
+    mb = MultibodyModel(plant=iiwa14_control_plant())
+    context = plant.CreateDefaultContext()
+    x = states(plant, 1, seed=4)[0]
+    u = -plant.CalcGravityGeneralizedForces(_at(plant, x)) + np.linspace(-5.0, 5.0, 7)
+    r = np.array([3.0, -8.0, 2.0, 6.0, -1.0, 0.5, 0.2])
+    dt = 0.005
+
+    def heun(tau_ext):
+        def rate(y):
+            return np.concatenate([y[7:], accelerations(plant, context, y, u, tau_ext)])
+        k1 = rate(x)
+        return x + 0.5 * dt * (k1 + rate(x + dt * k1))
+
+    controller = HocbfClfController(model=mb.model, hocbfs=arm_barriers(mb), dt=dt,
+                                    use_nominal_control=True, actuation_delay=1,
+                                    model_error=[EstimatedTorqueError()])
+    predicted = controller._predicted(x, 0.0, np.zeros(0), u, r)
+    np.testing.assert_allclose(predicted, heun(r), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(controller._predicted(x, 0.0, np.zeros(0), u), heun(None),
+                               rtol=0, atol=1e-9)
+    assert np.abs(predicted - heun(None)).max() > 1e-4  # r moves it
+
+
 def test_the_delay_predictor_keeps_a_joint_limit_the_delay_breaks():
     late, _ = delayed_joint(predict=False)
     predicted, _ = delayed_joint(predict=True)
@@ -710,7 +741,8 @@ def test_the_check_names_rows_that_cannot_keep_their_margin_anywhere_in_the_boun
 
 def test_the_cone_program_answer_keeps_every_row_with_the_exact_norms_and_reports_nan():
     """A payload filter: its answer meets every robust row `a u + c - coef . |E u + e|` >= 0
-    (the norms recomputed here), it passes a safe nominal control through, the margin on
+    (the norms recomputed here), it passes a safe nominal control through (no Clarabel
+    call), the margin on
     diagnostics is the margin at the answer; a NaN state is NON_FINITE and the control held."""
     plant = iiwa14_control_plant()
     mb = MultibodyModel(plant=plant)
@@ -723,7 +755,7 @@ def test_the_cone_program_answer_keeps_every_row_with_the_exact_norms_and_report
     assert controller.socp is not None
     context = controller.CreateDefaultContext()
     rng = np.random.default_rng(13)
-    moved = 0
+    moved = passed = 0
     for x in states(plant, 6, seed=14):
         gravity = -plant.CalcGravityGeneralizedForces(_at(plant, x))
         u_nom = gravity + rng.uniform(-40.0, 40.0, 7)
@@ -732,7 +764,6 @@ def test_the_cone_program_answer_keeps_every_row_with_the_exact_norms_and_report
         values = controller.EvalUniquePeriodicDiscreteUpdate(context)
         u = values.get_vector(0).value()
         diagnostics = controller.layout.unpack(values.get_vector(1).value())
-        assert diagnostics.status == 0 and diagnostics.solver == "clarabel"
         rows = rows_with(mb, hocbfs, [payload], x)
         coef, cones = rows.cones()
         margin = rows.model_error + coef @ [np.linalg.norm(E @ u + e) for E, e in cones]
@@ -740,10 +771,16 @@ def test_the_cone_program_answer_keeps_every_row_with_the_exact_norms_and_report
             np.linalg.norm(E @ u + e) for E, e in cones] >= -1e-7)
         np.testing.assert_allclose(list(diagnostics.model_error.values()), margin, rtol=1e-9)
         moved += np.abs(u - u_nom).max() > 1e-4
-        if np.all(rows.barrier_a @ u_nom + rows.barrier_c - coef @ [
-                np.linalg.norm(E @ u_nom + e) for E, e in cones] > 1e-3):
-            np.testing.assert_allclose(u, u_nom, atol=1e-5)  # safe: passed through
+        safe = np.all(rows.barrier_a @ u_nom + rows.barrier_c - coef @ [
+            np.linalg.norm(E @ u_nom + e) for E, e in cones] >= 0.0)
+        # a safe nominal is the answer without Clarabel (the rows checked, cones and all)
+        assert diagnostics.status == 0
+        assert diagnostics.solver == ("active_set" if safe else "clarabel")
+        if safe:
+            np.testing.assert_array_equal(u, u_nom)
+            passed += 1
     assert moved  # some nominal control was unsafe for some payload of the set
+    assert passed  # and some safe
     assert_a_nan_state_is_held(controller, context, states(plant, 1, seed=15)[0])
 
 

@@ -133,7 +133,9 @@ def add_safety_filter(builder: DiagramBuilder, *, model: ModelBase, hocbfs: Sequ
             export it and systems between, a delay's hold) (the filter reads
             the estimate a period after it is made: Drake's simultaneous
             updates). With `actuation_delay=1` it reads the control through
-            a one-period hold (what the plant got).
+            a one-period hold (what the plant got). An observer with `jumps`
+            gives the rows `EstimatedTorqueError(jumps=)` (the filter then
+            solves a cone program).
         **controller_kwargs: further HocbfClfController arguments (clfs,
             control_weight, infeasibility_policy, check_initial_state, solver,
             fallback, model_error, ...).
@@ -187,7 +189,7 @@ def add_safety_filter(builder: DiagramBuilder, *, model: ModelBase, hocbfs: Sequ
         if estimator.period != dt:
             raise ValueError(f"the estimator's period {estimator.period!r} s is not the "
                              f"filter's dt={dt!r} s: its bound covers one of its own periods")
-        estimate = EstimatedTorqueError()
+        estimate = EstimatedTorqueError(jumps=estimator.jumps, age=0 if estimator.current else 1)
         controller_kwargs["model_error"] = [*as_model_errors(
             controller_kwargs.get("model_error")), estimate]
     controller = HocbfClfController(model=model, hocbfs=hocbfs, dt=dt,
@@ -195,13 +197,15 @@ def add_safety_filter(builder: DiagramBuilder, *, model: ModelBase, hocbfs: Sequ
     delay = controller.actuation_delay
     if estimator is not None:
         step = plant_step(builder, plant_actuation_port)
-        needed = filter_horizon(dt, actuation_delay=delay, plant_step=step)
+        needed = filter_horizon(dt, actuation_delay=delay, plant_step=step,
+                                current=estimator.current)
         if estimator.horizon < needed - 1e-12:
             raise ValueError(
                 f"the estimator's bound covers horizon={estimator.horizon!r} s after its next "
-                f"period, but the filter reads it a period after it is made and its control "
-                f"acts {1 + delay} period(s) after that (actuation_delay={delay!r}) and a "
-                f"plant step of {step!r} s more: construct the MomentumObserver with "
+                f"period, but the filter reads it "
+                f"{'at once' if estimator.current else 'a period after it is made'} and its "
+                f"control acts {1 + delay} period(s) after that (actuation_delay={delay!r}) "
+                f"and a plant step of {step!r} s more: construct the MomentumObserver with "
                 f"horizon={needed!r}")
     # Only now, with every argument checked, is the builder changed.
     if current is not None:

@@ -55,6 +55,7 @@ from hocbf_drake.class_k import power_arrays, power_jet_arrays
 from hocbf_drake.model import ModelBase
 from hocbf_drake.qp import all_finite, unit_rows
 from hocbf_drake.robust import (
+    CONTROL_HISTORY,
     AdditiveError,
     EstimatedTorqueError,
     ParameterBox,
@@ -63,13 +64,14 @@ from hocbf_drake.robust import (
     _nonnegative,
     additive_margin,
     as_model_errors,
+    jump_terms,
     payload_cones,
     payload_mass_terms,
     sampled_data_margin,
 )
 from hocbf_drake.rows import RowLayout, RowValues
 
-__all__ = ["MOTION_FIELDS", "PlantModel", "PlantRows", "PlantState"]
+__all__ = ["MOTION_FIELDS", "PlantModel", "PlantRows", "PlantState", "payload_frame"]
 
 #: The parameter group of a moving body, its pose, spatial velocity and acceleration in W.
 MOTION_FIELDS = ("x", "y", "z", "qw", "qx", "qy", "qz", "wx", "wy", "wz", "vx", "vy", "vz",
@@ -493,6 +495,10 @@ class PlantRows:
         # the torque errors, which act beside a payload through its mass matrix
         self._torque_errors = [e for e, _ in self._errors if isinstance(e, EstimatedTorqueError)
                                or (isinstance(e, AdditiveError) and e.on == "torque")]
+        #: the `age` of an estimate whose jumps are bounded apart, whose rows read the
+        #: controller's last outputs (`CONTROL_HISTORY`), or None
+        self.control_history = next((e.age for e, _ in self._errors if isinstance(
+            e, EstimatedTorqueError) and e.jumps is not None), None)
         # one point mass of unknown mass, no torque error beside it: the exact rows
         self._mass = (len(self._payloads) == 1 and self._payloads[0][0].is_point_mass
                       and not self._torque_errors)
@@ -529,7 +535,8 @@ class PlantRows:
                                 num_psi=self.psi_owner.size, num_enabled=self.switchable.size,
                                 num_extra=len(self.extra_names),
                                 model_error=bool(self._errors),
-                                cone_dims=() if self._mass else (3, 3) * len(self._payloads),
+                                cone_dims=() if self._mass else (3, 3) * (
+                                    len(self._payloads) + (self.control_history is not None)),
                                 mass=self._mass)
 
     def _state(self, x, t, theta, inputs):
@@ -604,6 +611,14 @@ class PlantRows:
                 estimate = np.asarray(state.inputs[error.port], dtype=float)
                 wMinv = state.solve_mass(w.T).T
                 mu += np.abs(wMinv) @ estimate[nv:] - wMinv @ estimate[:nv]
+                if error.jumps is not None:  # the steps since the estimate's control, as one
+                    coef, E1, E2 = jump_terms(state, error.jumps, frame, w)
+                    made = np.asarray(state.inputs[CONTROL_HISTORY], dtype=float)
+                    made = made[np.isfinite(made).all(axis=1)]  # NaN: before the first output
+                    if not made.size:  # the first control: the estimate's initial bound's
+                        coef, made = 0.0 * coef, np.zeros((1, E1.shape[1]))
+                    coefs.append(coef)
+                    cones.extend([(E1, -E1 @ made[-1]), (E2, -E2 @ made[-1])])
             elif isinstance(error, SampledDataError):
                 key = id(error)
                 slopes = (self._velocity_slopes(state, w, psi, k), self._curvature[key],
@@ -797,11 +812,19 @@ def _numeric_errors(model, errors):
                              f"forces in v; the model {model.name!r} adds its own "
                              f"({model._state_type.__name__}): use 'lipschitz'")
         if isinstance(error, PayloadError):
-            frame = error.frame
-            if isinstance(frame, str):
-                if not model.plant.HasFrameNamed(frame):
-                    raise ValueError(f"PayloadError frame={frame!r}: the plant "
-                                     f"{model.plant.get_name()!r} has no frame of that name")
-                frame = model.plant.GetFrameByName(frame)
+            frame = payload_frame(model, error)
+        elif isinstance(error, EstimatedTorqueError) and error.jumps is not None:
+            frame = payload_frame(model, error.jumps)
         out.append((error, frame))
     return out
+
+
+def payload_frame(model, error):
+    """The plant's Frame of a PayloadError (its frame, or the frame of that name)."""
+    frame = error.frame
+    if isinstance(frame, str):
+        if not model.plant.HasFrameNamed(frame):
+            raise ValueError(f"PayloadError frame={frame!r}: the plant "
+                             f"{model.plant.get_name()!r} has no frame of that name")
+        frame = model.plant.GetFrameByName(frame)
+    return frame

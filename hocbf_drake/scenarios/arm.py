@@ -71,8 +71,14 @@ from hocbf_drake.diagrams.safety_filter import (
 )
 from hocbf_drake.multibody import MultibodyModel
 from hocbf_drake.multibody.arms import add_iiwa14, weld_point_mass
-from hocbf_drake.multibody.numeric import PlantModel
-from hocbf_drake.robust import AdditiveError, PayloadError, SampledDataError
+from hocbf_drake.multibody.numeric import PlantModel, payload_frame
+from hocbf_drake.robust import (
+    AdditiveError,
+    PayloadError,
+    SampledDataError,
+    jump_bound,
+    jump_terms,
+)
 from hocbf_drake.systems.momentum_observer import (
     MomentumObserver,
     bound_optimal_gains,
@@ -164,6 +170,12 @@ class ArmConfig:
             its rho as a multiple of E_0 (1/s: the payload's torque on each
             joint, at most E_0, changes at most this fast) of the "estimator"
             filter.
+        observer_jumps: the observer and the rows bound the payload's
+            torque jumps at the control's steps apart (MomentumObserver
+            `jumps`, the payload set above); observer_rate then bounds the
+            rate between them.
+        observer_current: the filter reads the observer's estimate of its
+            own sample (MomentumObserver `current`), not the one before.
     """
 
     waypoints: tuple = (
@@ -203,6 +215,8 @@ class ArmConfig:
     observer_momentum: str = "velocity"
     observer_gain: float = 50.0
     observer_rate: float = 3.0
+    observer_jumps: bool = False
+    observer_current: bool = False
     velocity_slopes: str = "state"
 
     def __post_init__(self):
@@ -271,13 +285,19 @@ def model_errors(config, control_plant):
         return sampled  # the payload and friction come from the observer
     damping = np.array([control_plant.GetJointByName(f"iiwa_joint_{i}").default_damping()
                         for i in range(1, 8)])
-    center = np.asarray(config.payload_com_center, dtype=float)
-    half = np.full(3, config.payload_com_radius)
-    return [PayloadError(PAYLOAD_FRAME, mass_max=config.payload_mass_max,
-                         com_lower=center - half, com_upper=center + half,
-                         com_radius=config.payload_com_radius),
+    return [payload_set(config),
             AdditiveError(0.0, on="torque", velocity_gain=config.damping_bound * damping),
             *sampled]
+
+
+def payload_set(config):
+    """The rows' (and the observer's jumps') PayloadError: up to payload_mass_max kg, its
+    centre of mass within payload_com_radius of payload_com_center."""
+    center = np.asarray(config.payload_com_center, dtype=float)
+    half = np.full(3, config.payload_com_radius)
+    return PayloadError(PAYLOAD_FRAME, mass_max=config.payload_mass_max,
+                        com_lower=center - half, com_upper=center + half,
+                        com_radius=config.payload_com_radius)
 
 
 def _rows_key(config):
@@ -338,12 +358,14 @@ def _observer(config, mb):
         velocity_noise_bound=config.velocity_noise)
     gains = np.minimum(config.observer_gain, bound_optimal_gains(
         M, period=config.dt, rate_bound=rate, **noise))
+    jumps = dict(jumps=payload_set(config)) if config.observer_jumps else {}
     return MomentumObserver(model=mb.model, period=config.dt, gain=gains, rate_bound=rate,
                             initial_bound=initial, quadrature_bound=1e-2,
                             momentum_from=config.observer_momentum,
                             horizon=filter_horizon(config.dt, actuation_delay=config.delay_steps,
-                                                   plant_step=config.time_step),
-                            **noise)
+                                                   plant_step=config.time_step,
+                                                   current=config.observer_current),
+                            current=config.observer_current, **jumps, **noise)
 
 
 def _add_point_mass(plant, instance, name, mass, position):
@@ -446,6 +468,7 @@ def build(config, *, filtered=True, meshcat=None, model_error=None):
         parts["loggers"] = add_safety_filter_loggers(builder, controller=filter_,
                                                      plant_state_port=state_port)
         if observer is not None:
+            parts["observer"] = observer
             parts["estimate_logger"] = LogVectorOutput(observer.get_estimate_output_port(),
                                                        builder)
     else:
@@ -556,12 +579,40 @@ def estimate_steps(result, parts):
     control the arm applied there read: (t, tau_ext from `torque_error`, r, E), each but t
     N x 7. That QP read the output of the observer's update a period before it (Drake's
     simultaneous updates read the state before any of them): the per-step log's sample at
-    the QP's time, published before the updates at that time."""
+    the QP's time, published before the updates at that time; with `current` that of the
+    update at its own time, the log's next sample. With `jumps`, E is that output plus the
+    jumps' bounds since the estimate's sample (`_jumps_since`)."""
     t, tau = torque_error(result, parts)
     t_estimate, estimate = parts["estimate"]
     k = _applied_qp(result, parts["config"], t)
     j = np.searchsorted(t_estimate, result.t[k] + 1e-9, side="right") - 1
-    return t, tau, estimate[j, :7], estimate[j, 7:]
+    observer = parts["observer"]
+    if observer.current:  # read at once: the log's next sample (published after the update)
+        j = j + 1
+    bound = estimate[j, 7:]
+    if observer.jumps is not None:  # the jumps after the estimate's sample, bounded apart
+        made = result.t[k] - (0.0 if observer.current else parts["config"].dt)
+        bound = bound + _jumps_since(result, parts, t, made)
+    return t, tau, estimate[j, :7], bound
+
+
+def _jumps_since(result, parts, t, since):
+    """Per plant step t_n, the observer's per-joint bound (`robust.jump_terms` at the state
+    of that step) on the torque error's move by the control's steps since since_n: the map
+    of their sum, the control applied at t_n less the one applied at since_n."""
+    config, model = parts["config"], parts["model"].model
+    jumps = parts["observer"].jumps
+    frame = payload_frame(model, jumps)
+    k = _applied_qp(result, config, t)
+    u = np.where((k >= 0)[:, None], result.u[np.maximum(k, 0)], 0.0)
+    x = result.x_fine[np.searchsorted(result.t_fine, t - 1e-9)]
+    held = u[np.maximum(np.searchsorted(t, since + 1e-9, side="right") - 1, 0)]
+    total = np.zeros((t.size, 7))
+    for n in np.flatnonzero((u != held).any(axis=1)):
+        state = model.state_at(x[n])
+        M = state.mass_and_forces()[0]
+        total[n] = jump_bound(*jump_terms(state, jumps, frame, M), u[n] - held[n])
+    return total
 
 
 def estimate_check(result, parts):

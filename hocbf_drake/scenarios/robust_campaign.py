@@ -17,14 +17,19 @@ robust rows stating the setting's bounds (the unknown payload up to its
 width in that ball, damping off by up to 100 %, the delay by prediction,
 the noise's margin), and the MomentumObserver's estimate instead of the
 payload and damping bounds, its momentum from the better measured of v and
-q: from v (rate bound 3 E_0 per second, K_O at most 50 1/s) where v is
-exact, from q (exact here; no velocity noise enters) where v is noisy, at a
-rate bound of 6 E_0 per second (its estimate follows the torque error's
-jumps at the control's steps more closely, and at 3 E_0/s its bound failed
-by 0.8 N m in a case) and K_O at most 200 1/s. With no noise in its
-momentum the bound-optimal gain is infinite (the one-period estimate); the
-cap carries E_0 over the first periods: uncapped (both observers), the bound
-fails in 108 of the 176 seed-0 runs, by up to 21 N m. The observer's horizon
+q: from v (K_O at most 50 1/s) where v is exact, from q (exact here; no
+velocity noise enters; K_O at most 200 1/s) where v is noisy. The
+observer and the rows bound the payload's torque jumps at the control's
+steps apart (`ArmConfig.observer_jumps`, the rows' payload set), and its
+rate bound covers the torque error's motion between them: 0.3 E_0 per
+second, about twice the largest measured between the steps on the first
+payload draw of each setting (0.16 E_0/s; before 2026-12-21 the rates had
+to cover the jumps too: 3 E_0/s from v and 6 from q). The filter reads the
+estimate of its own sample (`ArmConfig.observer_current`).
+With no noise in its momentum the bound-optimal gain is infinite (the
+one-period estimate); the cap carries E_0 over the first periods: uncapped
+(both observers, at the former rates), the bound failed in 108 of the 176
+seed-0 runs, by up to 21 N m. The observer's horizon
 is what add_safety_filter requires (scenarios.arm).
 Every number of a record is computed from the run; `summarize` groups them
 by setting and filter. The parameter `payload_scale` (1) scales the
@@ -60,8 +65,8 @@ SETTINGS = tuple(itertools.product(PAYLOADS, (0, 1), (0.0, 0.01)))  # payload, d
 COM_CENTER, COM_RADIUS = (0.0, 0.0, 0.15), 0.1
 TIME_STEP, DT = 2.0**-10, 5 * 2.0**-10  # the plant's step, the filter's period (s)
 #: The estimator filter's observer by velocity noise: (momentum_from, rate bound over E_0
-#: (1/s), largest K_O (1/s)).
-OBSERVERS = {False: ("velocity", 3.0, 50.0), True: ("positions", 6.0, 200.0)}
+#: (1/s) between the control's steps, largest K_O (1/s)); its jumps bounded apart.
+OBSERVERS = {False: ("velocity", 0.3, 50.0), True: ("positions", 0.3, 200.0)}
 
 
 @dataclass(frozen=True)
@@ -88,7 +93,8 @@ class RobustCase:
         momentum, rate, gain = OBSERVERS[self.velocity_noise > 0]
         return ArmConfig(**{**SWEEP, "duration": duration}, filter=filter_,
                          time_step=TIME_STEP, dt=DT, observer_momentum=momentum,
-                         observer_rate=rate, observer_gain=gain,
+                         observer_rate=rate, observer_gain=gain, observer_jumps=True,
+                         observer_current=True,
                          payload_known=self.known, payload_mass=self.payload_mass,
                          payload_com=self.payload_com, payload_com_center=COM_CENTER,
                          payload_com_radius=COM_RADIUS, payload_mass_max=self.width,
@@ -199,7 +205,8 @@ def report(summary):
         f"{name}: {t['runs']} runs, {t['violated']} violated, {t['refused']} refused, "
         f"{t['infeasible_qps']} infeasible QPs" for name, t in totals.items()))
     estimator = [cell["estimator"] for cell in summary.values()]
-    lines.append(f"the estimator's stated bound |tau_ext - r| <= E: failed in "
+    lines.append(f"the estimator's stated bound |tau_ext - r| <= E (+ the jumps' bound since "
+                 f"its sample): failed in "
                  f"{sum(e['bound_failed'] for e in estimator)} of "
                  f"{sum(e['runs'] - e['refused'] for e in estimator)} runs; least slack "
                  f"{min(e['bound_slack'] for e in estimator):+.3f} N m")

@@ -15,7 +15,13 @@ from hocbf_drake.clf import CLF
 from hocbf_drake.intersample import IntersampleMargin
 from hocbf_drake.model import ControlAffineModel, ModelBase
 from hocbf_drake.qp import HocbfClfQp, QpResult, QpSolver, QpStatus, all_finite
-from hocbf_drake.robust import as_model_errors, best_robust_row, effort_factor
+from hocbf_drake.robust import (
+    CONTROL_HISTORY,
+    EstimatedTorqueError,
+    as_model_errors,
+    best_robust_row,
+    effort_factor,
+)
 from hocbf_drake.rows import RowSource
 from hocbf_drake.socp import MassSocp, RobustSocp
 from hocbf_drake.systems.contexts import own_context
@@ -233,8 +239,9 @@ class HocbfClfController(LeafSystem):
         actuation_delay: 0, or 1 if the plant applies each control one period
             late (a sample of actuation delay): each QP is then solved at the
             state predicted one period ahead under the control already sent
-            (Heun's rule on the model, `x + dt (k1 + k2) / 2`), where the
-            control it chooses will start to act.
+            (Heun's rule on the model, `x + dt (k1 + k2) / 2`, with the
+            estimate r of an EstimatedTorqueError's port in: `vdot + M^-1
+            r`), where the control it chooses will start to act.
 
     Raises:
         ValueError: bad dt, policy, duplicate names, barriers of another model,
@@ -287,6 +294,9 @@ class HocbfClfController(LeafSystem):
                              "model's, not that of every plant the robust rows allow for")
         # a, c, psi at x (symbolic or numeric), tightened by the model error
         self._rows = model.row_source(hocbfs, clfs, model_error=self._model_errors)
+        # the torque error estimates the delay's prediction takes in
+        self._estimate_ports = [e.port for e in self._model_errors
+                                if isinstance(e, EstimatedTorqueError)]
         owner = self._rows.layout.row_owner  # None: one QP row per HOCBF
         self._row_owner = None if owner is None else owner.tolist()
         self._owner = list(range(len(hocbfs))) if self._row_owner is None else self._row_owner
@@ -336,6 +346,12 @@ class HocbfClfController(LeafSystem):
             np.concatenate([h.class_k_defaults for h in hocbfs]) if hocbfs else np.zeros(0)))
         self._control_state = self.DeclareDiscreteState(q)
         self._diagnostics_state = self.DeclareDiscreteState(self.layout.size)
+        # the outputs before the last (an estimate's age + actuation_delay), newest first:
+        # the steps an estimate with jumps has not seen (robust.EstimatedTorqueError)
+        age = getattr(self._rows, "control_history", None)
+        self._older = None if age is None else age + self._delay
+        self._history = (self.DeclareDiscreteState(BasicVector(np.full(self._older * q, nan)))
+                         if self._older else None)
         self._control_port = self.DeclareStateOutputPort("control", self._control_state)
         self._diagnostics_port = self.DeclareStateOutputPort(
             "diagnostics", self._diagnostics_state)
@@ -480,30 +496,42 @@ class HocbfClfController(LeafSystem):
                 h.check_initial_state(x, t, theta, self.get_class_k_parameters(context, h.name))
         self._qp.reset()  # every run starts the exact step from the same (empty) set
         if not (self._model_errors and self._check_initial):
-            return self._update(context, discrete_state)
+            return self._update(context, discrete_state, first=True)
         try:  # whatever the policy: a model-error bound the QP cannot meet at x0 is bad input
-            return self._update(context, discrete_state, strict=True)
+            return self._update(context, discrete_state, strict=True, first=True)
         except InfeasibleQpError as error:
             raise ValueError("the model_error bound makes the QP infeasible at the initial "
                              f"state: {error}") from None
 
-    def _update(self, context, discrete_state, strict=False):
+    def _update(self, context, discrete_state, strict=False, first=False):
+        """The periodic update (first: the initialization's, before any output)."""
         x, theta = self._inputs(context)
         t = context.get_time()
         t_row = t
         if self._delay:  # solve where the control will act: one period ahead
+            torque = (sum(self._abstract_ports[port].Eval(context)[:self._model.num_velocities]
+                          for port in self._estimate_ports) if self._estimate_ports else None)
             x = self._predicted(x, t, theta, context.get_discrete_state(
-                self._control_state).value())
+                self._control_state).value(), torque)
             t_row = t + self._dt
         k = context.get_numeric_parameter(self._class_k_index).value()
+        inputs = ({name: port.Eval(context) for name, port in self._abstract_ports.items()}
+                  if self._abstract_ports else None)
+        if self._older is not None:  # the last outputs, newest first (NaN: none yet)
+            last = context.get_discrete_state(self._control_state).value()
+            last = np.full(last.size, nan) if first else last
+            older = (context.get_discrete_state(self._history).value() if self._history
+                     is not None else last[:0])
+            inputs = {**(inputs or {}), CONTROL_HISTORY: np.concatenate(
+                [last, older]).reshape(-1, last.size)}
         control, diagnostics, _ = self._step(
-            x, t, t_row, theta, k,
-            {name: port.Eval(context) for name, port in self._abstract_ports.items()}
-            if self._abstract_ports else None,
+            x, t, t_row, theta, k, inputs,
             self._nominal_port.Eval(context) if self._nominal_port is not None else None,
             strict)
         if control is not None:  # None: policy "hold" keeps the last control
             discrete_state.set_value(self._control_state, control)
+        if self._history is not None:
+            discrete_state.set_value(self._history, np.concatenate([last, older])[:older.size])
         discrete_state.set_value(self._diagnostics_state, diagnostics)
 
     def solve_at(self, x: np.ndarray, t: float, *, parameters: np.ndarray,
@@ -525,7 +553,11 @@ class HocbfClfController(LeafSystem):
             class_k_parameters: every HOCBF's flat class-K parameters, one
                 array barrier after barrier as the Context holds them
                 (`class_k_layout`; not checked here).
-            inputs: {port name: value} of the row source's other inputs, if any.
+            inputs: {port name: value} of the row source's other inputs, if any
+                (with an EstimatedTorqueError's jumps, also
+                `robust.CONTROL_HISTORY`: the last output and the age +
+                actuation_delay before it, newest first, k x q; NaN rows:
+                none yet).
             nominal_control: u_nom with use_nominal_control=True.
 
         Returns:
@@ -536,6 +568,14 @@ class HocbfClfController(LeafSystem):
         Raises:
             InfeasibleQpError: a failed QP under policy "stop".
         """
+        if self._older is not None:
+            made = np.asarray((inputs or {}).get(CONTROL_HISTORY, ()), dtype=float)
+            count = 1 + self._older
+            if made.shape != (count, self._num_controls):
+                raise ValueError(f"inputs[{CONTROL_HISTORY!r}] of shape {made.shape} must be "
+                                 f"the last {count} outputs ({count} x {self._num_controls}): "
+                                 "the rows bound the torque error's jumps at the control's "
+                                 "steps")
         return self._step(x, t, t, parameters, class_k_parameters, inputs, nominal_control,
                           False)
 
@@ -593,15 +633,23 @@ class HocbfClfController(LeafSystem):
         result = self._qp.solve_arrays(rows.G, h, u_nom)
         return self._finish(t, x, theta, rows, psi, result, off=rows.off, strict=strict)
 
-    def _predicted(self, x, t, theta, u):
-        """x one period ahead under the held u (Heun's rule on the model); x if not finite."""
-        if not (np.isfinite(x).all() and np.isfinite(theta).all() and np.isfinite(u).all()):
+    def _predicted(self, x, t, theta, u, torque=None):
+        """x one period ahead under the held u (Heun's rule on the model, with the estimated
+        torque error r where one is read: vdot + M^-1 r); x if not finite."""
+        if not (np.isfinite(x).all() and np.isfinite(theta).all() and np.isfinite(u).all()
+                and (torque is None or np.isfinite(torque).all())):
             return x
         dt, model = self._dt, self._model
-        f1, g1 = model.dynamics_at(x, theta, t)
-        k1 = f1 + g1 @ u
-        f2, g2 = model.dynamics_at(x + dt * k1, theta, t + dt)
-        return x + 0.5 * dt * (k1 + f2 + g2 @ u)
+
+        def rate(x_, t_):
+            f, g = model.dynamics_at(x_, theta, t_)
+            xdot = f + g @ u
+            if torque is not None:  # a PlantModel's (the estimate's route)
+                xdot[model.num_positions:] += model.state_at(x_, t_, theta).solve_mass(torque)
+            return xdot
+
+        k1 = rate(x, t)
+        return x + 0.5 * dt * (k1 + rate(x + dt * k1, t + dt))
 
     def _finish(self, t, x, theta, rows, psi, result, off=(), mu=None, robust=None,
                 strict=False):

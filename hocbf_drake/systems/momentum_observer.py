@@ -41,7 +41,11 @@ of a period applies the control before). The output's bound therefore
 covers a `horizon` H (s) beyond the next period: it is `E_k + rho H`, so
 that `|tau_ext(t) - r_k| <= E_k` for t in [t_k, t_k+1 + H];
 `add_safety_filter` requires H >= (1 + actuation_delay) Delta plus the
-plant's step (`filter_horizon`).
+plant's step (`filter_horizon`). With `current=True` the observer updates
+in Drake's unrestricted phase, which runs before the discrete updates at
+the same instant (checked with two systems: the reader at t_k sees the
+writer's value of t_k), so the filter reads (r_k, E_k) at t_k: a period
+less, `H >= actuation_delay Delta` plus the plant's step.
 
 K_O may differ per joint (the diagonal gain of De Luca and Mattone): every
 line above is per joint. With noise the steady bound
@@ -65,6 +69,27 @@ term (g_{k-1} still reads v: its error is the quadrature bound's). Where
 positions are measured far better than velocities (an encoder against a
 differentiated or filtered velocity), the bound is that much smaller. The
 first update only records pbar_1 (E grows by rho Delta).
+
+A payload's torque error is not smooth: at a state it is affine in the
+control (the payload's inertia times the acceleration), so it jumps at each
+of the control's steps, and a rate bound must cover the largest jump in
+every period. With `jumps` (a PayloadError) the jumps are bounded apart,
+`|Delta tau_ext_j| <= J_j = coef_j . (|E1 Delta u|, |E2 Delta u|)`
+(robust.jump_terms with the joints as rows, at x_k), and rho bounds the
+rate between them. The step of u_{k-2} to u_{k-1} at t_{k-1}, the start of
+the period the estimate reads, is known at t_k, and the recursion takes it
+in::
+
+    |e_k| <= (1 - alpha) (|e_{k-1}| + rho Delta + J_{k-1}) + alpha (rho Delta / 2 + eps),
+
+(the velocity's estimate is the mean over a period with u held), and from
+the positions `alpha (rho Delta + eps + J_{k-1} / 2)` (the triangle's weight
+before t_{k-1}). The output bound then leaves out the jumps after t_k: a
+filter with `EstimatedTorqueError(jumps=...)` adds those of the controls it
+made since and of the one it is choosing (`add_safety_filter` wires both).
+The periods are the filter's: a discrete MultibodyPlant's sampled state
+port shows an update at t_k the state after its own step at t_k, which
+still applied u_{k-1}, so each period of states holds one control.
 """
 
 from typing import Any
@@ -75,6 +100,8 @@ from pydrake.multibody.tree import MultibodyForces
 from pydrake.systems.framework import BasicVector, InputPort, LeafSystem, OutputPort
 
 from hocbf_drake.aliases import Vector
+from hocbf_drake.multibody.numeric import payload_frame
+from hocbf_drake.robust import PayloadError, jump_bound, jump_terms
 
 __all__ = ["MomentumObserver", "bound_optimal_gains", "filter_horizon"]
 
@@ -116,16 +143,27 @@ class MomentumObserver(LeafSystem):
         horizon: H (s), the time after the next period that the output
             bound covers, finite and >= 0 (see the module: for a filter,
             (1 + actuation_delay) periods plus the plant's step).
+        jumps: a PayloadError: the torque error's jumps at the control's
+            steps are bounded apart (see the module), rate_bound then bounds
+            its rate between them; or None (rate_bound covers the jumps too).
+        current: update at each sample before the discrete updates there
+            (a Drake unrestricted update), so that a filter sampling at the
+            same instants reads the estimate of that sample, not of the one
+            before (`filter_horizon(current=True)`: a period shorter).
 
     Raises:
-        ValueError: a bad period, gain, bound or horizon; a model whose qdot != v.
+        ValueError: a bad period, gain, bound or horizon; a model whose
+            qdot != v; a jumps frame the plant does not have.
     """
 
     def __init__(self, *, model: Any, period: float, gain: float | Vector, rate_bound: Vector,
                  initial_bound: Vector, velocity_noise_bound: float = 0.0,
                  quadrature_bound: float = 0.0, momentum_from: str = "velocity",
-                 position_noise_bound: float = 0.0, horizon: float = 0.0):
+                 position_noise_bound: float = 0.0, horizon: float = 0.0,
+                 jumps: PayloadError | None = None, current: bool = False):
         super().__init__()
+        if jumps is not None and not isinstance(jumps, PayloadError):
+            raise ValueError(f"jumps={jumps!r} must be a PayloadError or None")
         if momentum_from not in ("velocity", "positions"):
             raise ValueError(f"momentum_from={momentum_from!r} must be 'velocity' or "
                              "'positions'")
@@ -160,6 +198,8 @@ class MomentumObserver(LeafSystem):
                 (quadrature_bound, "quadrature_bound"),
                 (position_noise_bound, "position_noise_bound")))
         self._positions = momentum_from == "positions"
+        self._jumps = jumps
+        self._jump_frame = None if jumps is None else payload_frame(model, jumps)
         plant = model.plant
         self._forces = MultibodyForces(plant)
         self._autodiff = plant.ToAutoDiffXd()
@@ -168,16 +208,23 @@ class MomentumObserver(LeafSystem):
         self._nv = nv
         self._state_port = self.DeclareVectorInputPort("state", model.num_states)
         self._control_port = self.DeclareVectorInputPort("applied_control", model.num_controls)
-        # memory: p_{k-1}, g_{k-1}, |e_k| bound, and with positions q_{k-1}, M_{k-1} and
-        # u_{k-2} (p is then pbar_{k-1}, NaN before the first); output: (r_k, E_k)
+        # memory: p_{k-1}, g_{k-1}, |e_k| bound, u_{k-2}, and with positions q_{k-1} and
+        # M_{k-1} (p is then pbar_{k-1}, NaN before the first); output: (r_k, E_k)
         self._memory = self.DeclareDiscreteState(
-            3 * nv + (nv + nv * nv + model.num_controls if self._positions else 0))
+            3 * nv + model.num_controls + (nv + nv * nv if self._positions else 0))
         self._estimate = self.DeclareDiscreteState(BasicVector(np.concatenate(
             [np.zeros(nv), self._E0 + self._ahead])))
         self._estimate_port = self.DeclareStateOutputPort("estimate", self._estimate)
-        self.DeclareInitializationDiscreteUpdateEvent(self._start)
-        self.DeclarePeriodicDiscreteUpdateEvent(period_sec=self._dt, offset_sec=self._dt,
-                                                update=self._update)
+        self._current = bool(current)
+        if self._current:  # Drake runs unrestricted updates before the discrete ones
+            self._start_time = self.DeclareDiscreteState(1)
+            self.DeclareInitializationUnrestrictedUpdateEvent(self._start_current)
+            self.DeclarePeriodicUnrestrictedUpdateEvent(
+                period_sec=self._dt, offset_sec=0.0, update=self._update_current)
+        else:
+            self.DeclareInitializationDiscreteUpdateEvent(self._start)
+            self.DeclarePeriodicDiscreteUpdateEvent(period_sec=self._dt, offset_sec=self._dt,
+                                                    update=self._update)
 
     @property
     def period(self) -> float:
@@ -188,6 +235,17 @@ class MomentumObserver(LeafSystem):
     def horizon(self) -> float:
         """H (s), the time after the next period that the output bound covers."""
         return self._horizon
+
+    @property
+    def current(self) -> bool:
+        """Whether a filter at a sample reads this sample's estimate (see `current=`)."""
+        return self._current
+
+    @property
+    def jumps(self) -> PayloadError | None:
+        """The payload set whose torque error's jumps at the control's steps are bounded
+        apart (the output bound then leaves out those after its sample), or None."""
+        return self._jumps
 
     @property
     def _ahead(self):
@@ -210,6 +268,10 @@ class MomentumObserver(LeafSystem):
         `B u + tau_0` is the actuation (`PlantState.actuation`: tau_0 = 0 for
         the plant's own).
         """
+        return self._terms(x)[:4]
+
+    def _terms(self, x):
+        """`momentum_terms` and the PlantState at x."""
         model = self._model
         plant = model.plant
         ix = model._velocities
@@ -220,7 +282,15 @@ class MomentumObserver(LeafSystem):
         tau = plant.CalcGeneralizedForces(context, self._forces)[ix]
         B, tau0 = state.actuation()
         return (M @ x[model.num_positions:], tau + self._kinetic_gradient(x) + tau0, M,
-                B)
+                B, state)
+
+    def _jump(self, state, M, step):
+        """J: per joint the bound on the torque error's jump at a control step `step` (0
+        without `jumps`, and at the first control, NaN steps): robust.jump_terms with the
+        joints as rows (w = M)."""
+        if self._jumps is None or not np.isfinite(step).all():
+            return np.zeros(self._nv)
+        return jump_bound(*jump_terms(state, self._jumps, self._jump_frame, M), step)
 
     def _kinetic_gradient(self, x):
         """dT/dq at x, exact: one AutoDiffXd pass seeded on the model's q."""
@@ -236,13 +306,29 @@ class MomentumObserver(LeafSystem):
     def _start(self, context, discrete_state):
         x = self._state_port.Eval(context)
         p, g, M, _ = self.momentum_terms(x)
-        memory = [p, g, self._E0]
-        if self._positions:  # no pbar yet; u_{-1} unused (the second update needs u_0)
-            memory = [np.full(self._nv, np.nan), g, self._E0, x[:self._model.num_positions],
-                      M.ravel(), np.zeros(self._model.num_controls)]
+        nu, nv = self._model.num_controls, self._nv
+        # the control before the first: none (NaN; E_0 bounds the error under the first)
+        memory = [p, g, self._E0, np.full(nu, np.nan)]
+        if self._positions:  # no pbar yet
+            memory = [np.full(nv, np.nan), g, self._E0, np.full(nu, np.nan),
+                      x[:self._model.num_positions], M.ravel()]
         discrete_state.set_value(self._memory, np.concatenate(memory))
         discrete_state.set_value(self._estimate, np.concatenate(
             [np.zeros(self._nv), self._E0 + self._ahead]))
+
+    def _start_current(self, context, state):
+        values = state.get_mutable_discrete_state()
+        self._start(context, values)
+        values.set_value(self._start_time, [context.get_time()])
+
+    def _update_current(self, context, state):
+        """The update with current=True, on the filter's clock: offset 0, the event times of
+        a filter's updates (at an offset of one period they fall an ulp after them at some
+        samples, which then read the estimate before); none at the start's own sample."""
+        if context.get_time() - context.get_discrete_state(self._start_time).value()[0] \
+                < 0.5 * self._dt:
+            return
+        self._update(context, state.get_mutable_discrete_state())
 
     def _update(self, context, discrete_state):
         if self._positions:
@@ -250,48 +336,56 @@ class MomentumObserver(LeafSystem):
         nv, dt, alpha = self._nv, self._dt, self._alpha
         memory = context.get_discrete_state(self._memory).value()
         r = context.get_discrete_state(self._estimate).value()[:nv]
-        p_prev, g_prev, e_prev = memory[:nv], memory[nv:2 * nv], memory[2 * nv:]
-        p, g, M, B = self.momentum_terms(self._state_port.Eval(context))
+        p_prev, g_prev, e_prev = memory[:nv], memory[nv:2 * nv], memory[2 * nv:3 * nv]
+        u_before = memory[3 * nv:]
+        p, g, M, B, state = self._terms(self._state_port.Eval(context))
         u = self._control_port.Eval(context)
+        jump = self._jump(state, M, u - u_before)  # at t_{k-1}: the window's start
         tau_hat = (p - p_prev) / dt - B @ u - 0.5 * (g_prev + g)
         r = r + alpha * (tau_hat - r)
-        e = (1.0 - alpha) * (e_prev + self._rho * dt) + alpha * (0.5 * self._rho * dt
-                                                                 + self._eps)
+        e = (1.0 - alpha) * (e_prev + self._rho * dt + jump) + alpha * (0.5 * self._rho * dt
+                                                                         + self._eps)
         noise = alpha * 2.0 * np.abs(M) @ self._dv / dt
-        discrete_state.set_value(self._memory, np.concatenate([p, g, e]))
+        discrete_state.set_value(self._memory, np.concatenate([p, g, e, u]))
         discrete_state.set_value(self._estimate, np.concatenate([r, e + self._ahead + noise]))
 
     def _update_from_positions(self, context, discrete_state):
         """The update with momentum_from="positions" (see the module)."""
-        nv, nq, dt, alpha = self._nv, self._model.num_positions, self._dt, self._alpha
+        nv, nq, nu = self._nv, self._model.num_positions, self._model.num_controls
+        dt, alpha = self._dt, self._alpha
         memory = context.get_discrete_state(self._memory).value()
         r = context.get_discrete_state(self._estimate).value()[:nv]
         pbar_prev, g_prev, e_prev = memory[:nv], memory[nv:2 * nv], memory[2 * nv:3 * nv]
-        q_prev = memory[3 * nv:3 * nv + nq]
-        M_prev = memory[3 * nv + nq:3 * nv + nq + nv * nv].reshape(nv, nv)
-        u_before = memory[3 * nv + nq + nv * nv:]
+        u_before = memory[3 * nv:3 * nv + nu]
+        rest = memory[3 * nv + nu:]
+        q_prev, M_prev = rest[:nq], rest[nq:].reshape(nv, nv)
         x = self._state_port.Eval(context)
-        _, g, M, B = self.momentum_terms(x)
+        _, g, M, B, state = self._terms(x)
         u = self._control_port.Eval(context)
+        jump = self._jump(state, M, u - u_before)
         pbar = 0.5 * (M_prev + M) @ (x[:nq] - q_prev) / dt  # the period's mean momentum
         if np.isnan(pbar_prev).any():  # the first period: pbar_0 unknown, no estimate yet
-            e = e_prev + self._rho * dt
+            e = e_prev + self._rho * dt + jump
         else:
             tau_hat = (pbar - pbar_prev) / dt - 0.5 * B @ (u_before + u) - g_prev
             r = r + alpha * (tau_hat - r)
-            e = (1.0 - alpha) * (e_prev + self._rho * dt) + alpha * (self._rho * dt + self._eps)
+            # the triangle's weight before t_{k-1}, where the jump is: 1/2
+            e = (1.0 - alpha) * (e_prev + self._rho * dt + jump) + alpha * (
+                self._rho * dt + self._eps + 0.5 * jump)
         noise = alpha * 4.0 * np.abs(M) @ self._dq / dt**2
         discrete_state.set_value(self._memory, np.concatenate(
-            [pbar, g, e, x[:nq], M.ravel(), u]))
+            [pbar, g, e, u, x[:nq], M.ravel()]))
         discrete_state.set_value(self._estimate, np.concatenate([r, e + self._ahead + noise]))
 
 
-def filter_horizon(period: float, *, actuation_delay: int = 0, plant_step: float = 0.0) -> float:
+def filter_horizon(period: float, *, actuation_delay: int = 0, plant_step: float = 0.0,
+                   current: bool = False) -> float:
     """The `horizon` (s) of an observer feeding a filter of this period: the filter reads its
-    estimate a period after it is made (Drake's simultaneous discrete updates), its control
-    acts `actuation_delay` periods later, and a discrete plant's first step of each period
-    applies the control before (`plant_step`): `(1 + actuation_delay) period + plant_step`."""
-    return (1 + actuation_delay) * period + plant_step
+    estimate a period after it is made (Drake's simultaneous discrete updates; at once with
+    `current`, an observer updating before them), its control acts `actuation_delay` periods
+    later, and a discrete plant's first step of each period applies the control before
+    (`plant_step`): `(1 + actuation_delay - current) period + plant_step`."""
+    return (1 + actuation_delay - int(current)) * period + plant_step
 
 
 def _per_joint(value, label, size):
