@@ -553,8 +553,10 @@ def jump_terms(state, error, frame, w):
 
 
 def jump_bound(coef, E1, E2, steps):
-    """Each row's bound on its move over the control's steps (`jump_terms`): `sum_s coef .
-    (|E1 s|, |E2 s|)`, steps an array of k steps (k x q)."""
+    """Each row's bound on its move over k steps of the control (`jump_terms`' terms).
+
+    The sum over the steps s (k x q, or one step of q) of `coef (|E1 s|, |E2 s|)`.
+    """
     steps = np.asarray(steps, dtype=float).reshape(-1, E1.shape[1])
     norms = np.column_stack([np.linalg.norm(steps @ E1.T, axis=1),
                              np.linalg.norm(steps @ E2.T, axis=1)])

@@ -611,7 +611,8 @@ def _jumps_since(result, parts, t, since):
     for n in np.flatnonzero((u != held).any(axis=1)):
         state = model.state_at(x[n])
         M = state.mass_and_forces()[0]
-        total[n] = jump_bound(*jump_terms(state, jumps, frame, M), u[n] - held[n])
+        coef, E1, E2 = jump_terms(state, jumps, frame, M)
+        total[n] = jump_bound(coef, E1, E2, u[n] - held[n])
     return total
 
 

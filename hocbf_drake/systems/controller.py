@@ -4,7 +4,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from math import inf, isnan, nan, sqrt
 from operator import mul
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from pydrake.systems.framework import BasicVector, Context, InputPort, LeafSystem, OutputPort
@@ -171,6 +171,11 @@ class DiagnosticsLayout:
             extra={k: float(v[i]) for k, i in self.extra.items()},
             model_error={k: float(v[i]) for k, i in self.model_error.items()},
         )
+
+
+def _estimate(value):
+    """r of an estimate port's (r, E)."""
+    return value[:value.size // 2]
 
 
 class HocbfClfController(LeafSystem):
@@ -509,7 +514,7 @@ class HocbfClfController(LeafSystem):
         t = context.get_time()
         t_row = t
         if self._delay:  # solve where the control will act: one period ahead
-            torque = (sum(self._abstract_ports[port].Eval(context)[:self._model.num_velocities]
+            torque = (sum(_estimate(self._abstract_ports[port].Eval(context))
                           for port in self._estimate_ports) if self._estimate_ports else None)
             x = self._predicted(x, t, theta, context.get_discrete_state(
                 self._control_state).value(), torque)
@@ -644,8 +649,9 @@ class HocbfClfController(LeafSystem):
         def rate(x_, t_):
             f, g = model.dynamics_at(x_, theta, t_)
             xdot = f + g @ u
-            if torque is not None:  # a PlantModel's (the estimate's route)
-                xdot[model.num_positions:] += model.state_at(x_, t_, theta).solve_mass(torque)
+            if torque is not None:  # a PlantModel's (the estimate's route): v last
+                xdot[-torque.size:] += cast(Any, model).state_at(x_, t_, theta).solve_mass(
+                    torque)
             return xdot
 
         k1 = rate(x, t)

@@ -290,7 +290,8 @@ class MomentumObserver(LeafSystem):
         joints as rows (w = M)."""
         if self._jumps is None or not np.isfinite(step).all():
             return np.zeros(self._nv)
-        return jump_bound(*jump_terms(state, self._jumps, self._jump_frame, M), step)
+        coef, E1, E2 = jump_terms(state, self._jumps, self._jump_frame, M)
+        return jump_bound(coef, E1, E2, step)
 
     def _kinetic_gradient(self, x):
         """dT/dq at x, exact: one AutoDiffXd pass seeded on the model's q."""
