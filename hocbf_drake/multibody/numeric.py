@@ -217,11 +217,7 @@ class PlantModel(ModelBase):
     def dynamics_at(self, x: Vector, theta: Vector = (),
                     t: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """(f, g) at x: `xdot = f + g u` (n, and n x q)."""
-        state = self.state_at(x, t, theta)
-        nq, q = self.num_positions, self.num_controls
-        f = np.concatenate([state.qdot, state.vdot_drift])
-        g = np.vstack([np.zeros((nq, q)), state.Minv_B])
-        return f, g
+        return self.state_at(x, t, theta).dynamics()
 
     def row_source(self, hocbfs: Sequence[Any], clfs: Sequence[Any],
                    model_error: Sequence[Any] = ()) -> "PlantRows":
@@ -321,9 +317,20 @@ class PlantState:
         """
         return self.model._B, np.zeros(self.model.num_velocities)
 
+    def dynamics(self) -> tuple[np.ndarray, np.ndarray]:
+        """(f, g) at this state: `xdot = f + g u` (PlantModel.dynamics_at)."""
+        nq, q = self.model.num_positions, self.model.num_controls
+        return (np.concatenate([self.qdot, self.vdot_drift]),
+                np.vstack([np.zeros((nq, q)), self.Minv_B]))
+
+    @property
+    def mass_matrix(self) -> np.ndarray:
+        """M of the model's velocities (computed with M^-1 B, once)."""
+        return (self._dynamics if self._dynamics is not None else self._solve_dynamics())[2]
+
     def solve_mass(self, rhs):
         """M^-1 rhs (rhs: nv or nv x k; LAPACK's Cholesky solve, as `_solve`)."""
-        M = (self._dynamics if self._dynamics is not None else self._solve_dynamics())[2]
+        M = self.mass_matrix
         _, solved, info = dposv(M, rhs)
         return solved if info == 0 else np.linalg.solve(M, rhs)
 

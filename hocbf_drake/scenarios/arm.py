@@ -610,8 +610,7 @@ def _jumps_since(result, parts, t, since):
     total = np.zeros((t.size, 7))
     for n in np.flatnonzero((u != held).any(axis=1)):
         state = model.state_at(x[n])
-        M = state.mass_and_forces()[0]
-        coef, E1, E2 = jump_terms(state, jumps, frame, M)
+        coef, E1, E2 = jump_terms(state, jumps, frame, state.mass_matrix)
         total[n] = jump_bound(coef, E1, E2, u[n] - held[n])
     return total
 

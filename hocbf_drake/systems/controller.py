@@ -513,15 +513,15 @@ class HocbfClfController(LeafSystem):
         x, theta = self._inputs(context)
         t = context.get_time()
         t_row = t
+        inputs = ({name: port.Eval(context) for name, port in self._abstract_ports.items()}
+                  if self._abstract_ports else None)
         if self._delay:  # solve where the control will act: one period ahead
-            torque = (sum(_estimate(self._abstract_ports[port].Eval(context))
-                          for port in self._estimate_ports) if self._estimate_ports else None)
+            torque = (sum(_estimate(inputs[port]) for port in self._estimate_ports)
+                      if inputs and self._estimate_ports else None)
             x = self._predicted(x, t, theta, context.get_discrete_state(
                 self._control_state).value(), torque)
             t_row = t + self._dt
         k = context.get_numeric_parameter(self._class_k_index).value()
-        inputs = ({name: port.Eval(context) for name, port in self._abstract_ports.items()}
-                  if self._abstract_ports else None)
         if self._older is not None:  # the last outputs, newest first (NaN: none yet)
             last = context.get_discrete_state(self._control_state).value()
             last = np.full(last.size, nan) if first else last
@@ -647,11 +647,13 @@ class HocbfClfController(LeafSystem):
         dt, model = self._dt, self._model
 
         def rate(x_, t_):
-            f, g = model.dynamics_at(x_, theta, t_)
+            if torque is None:
+                f, g = model.dynamics_at(x_, theta, t_)
+                return f + g @ u
+            state = cast(Any, model).state_at(x_, t_, theta)  # a PlantModel's: v last
+            f, g = state.dynamics()
             xdot = f + g @ u
-            if torque is not None:  # a PlantModel's (the estimate's route): v last
-                xdot[-torque.size:] += cast(Any, model).state_at(x_, t_, theta).solve_mass(
-                    torque)
+            xdot[-torque.size:] += state.solve_mass(torque)
             return xdot
 
         k1 = rate(x, t)
