@@ -11,7 +11,8 @@ margin (stated Lipschitz constants, as the scenario caches them; its v part
 from L_v, and from each row's own slopes in v at the state), the two the
 campaign's estimator filter keeps (the estimate's port and that margin; and
 with the payload's jumps bounded apart, as the campaign's since 2026-12-21:
-a cone program), a
+a cone program; and with the payload's mass bounded online, the port's mass
+bound at 0.5 kg of the set's 4, as the campaign's since 2026-12-22), a
 payload (the cone program: Clarabel), and a point mass of unknown mass at a
 known point (the exact rows: two rotated cones per row, Clarabel), each as
 a ratio to the nominal update in the same run. The forms are interleaved in
@@ -47,6 +48,7 @@ FORMS = {
     "sampled data, state slopes": "state",
     "estimator filter": "estimator",
     "estimator, jumps (cone program)": "jumps",
+    "estimator, mass bound (cones)": "mass bound",
     "payload (cone program)": [PayloadError(scenario.PAYLOAD_FRAME, mass_max=5.0,
                                             com_lower=[-0.1, -0.1, 0.05],
                                             com_upper=[0.1, 0.1, 0.25], com_radius=0.1)],
@@ -86,11 +88,12 @@ def main(argv=None):
     before = {kind: [u - rng.normal(0, 1, 7) for u in us] for kind, us in nominals.items()}
     timers = {}
     for name, errors in FORMS.items():
-        if errors in ("estimator", "jumps"):  # the campaign's: an estimate, the state's slopes
+        if errors in ("estimator", "jumps", "mass bound"):  # the campaign's: an estimate,
+            # the state's slopes
             estimator = scenario.ArmConfig(filter="estimator", velocity_noise=0.01,
                                            velocity_slopes="state", payload_mass_max=4.0)
-            jumps = scenario.payload_set(estimator) if errors == "jumps" else None
-            errors = [EstimatedTorqueError(jumps=jumps),
+            jumps = scenario.payload_set(estimator) if errors != "estimator" else None
+            errors = [EstimatedTorqueError(jumps=jumps, mass_bound=errors == "mass bound"),
                       *scenario.model_errors(estimator, plant)]
         elif isinstance(errors, str):  # the sampled-data margin, its v part as named
             errors = scenario.model_errors(scenario.ArmConfig(
@@ -99,9 +102,9 @@ def main(argv=None):
                                         use_nominal_control=True, check_initial_state=False,
                                         model_error=errors)
         ctx = controller.CreateDefaultContext()
-        for port_name in controller._rows.vector_inputs:
+        for port_name, size in controller._rows.vector_inputs.items():  # (r, E[, mbar])
             controller.GetInputPort(port_name).FixValue(
-                ctx, np.concatenate([np.zeros(7), np.full(7, 1.0)]))
+                ctx, np.concatenate([np.zeros(7), np.full(7, 1.0), np.full(size - 14, 0.5)]))
         timers[name] = (controller, ctx)
     blocks = [slice(i, i + args.block) for i in range(0, len(states), args.block)]
     times = {(name, kind): [] for name in FORMS for kind in nominals}  # µs per update, per block

@@ -66,7 +66,7 @@ The forms here:
   this one multiplies a per-row constant by a per-step bound of the motion.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from math import sqrt
 
 import numpy as np
@@ -93,6 +93,7 @@ __all__ = [
     "mass_polynomials",
     "mass_worst_case",
     "payload_cones",
+    "payload_mass_bound",
     "payload_mass_terms",
     "sampled_data_margin",
     "torque_reach",
@@ -193,11 +194,15 @@ class EstimatedTorqueError:
             that reads it (1: an observer updating with the filter, Drake's
             simultaneous discrete updates; 0: `MomentumObserver(current=True)`),
             which with the actuation delay makes the number of steps made since.
+        mass_bound: the port ends with a bound of the payload's mass (2 nv + 1
+            values: an observer with `other_error`), which the jumps' map
+            takes as the set's mass_max.
     """
 
     port: str = "torque_error_estimate"
     jumps: "PayloadError | None" = None
     age: int = 1
+    mass_bound: bool = False
 
     def __post_init__(self):
         if self.jumps is not None and not isinstance(self.jumps, PayloadError):
@@ -205,6 +210,21 @@ class EstimatedTorqueError:
                              "PayloadError or None")
         if self.age not in (0, 1) or isinstance(self.age, bool):
             raise ValueError(f"EstimatedTorqueError age={self.age!r} must be 0 or 1 (periods)")
+        if self.mass_bound and self.jumps is None:
+            raise ValueError("EstimatedTorqueError mass_bound=True bounds the mass of jumps' "
+                             "payload: give jumps")
+
+    def port_size(self, nv):
+        """The port's size: (r, E), or (r, E, mbar) with mass_bound."""
+        return 2 * nv + int(self.mass_bound)
+
+    def payload(self, estimate):
+        """The jumps' payload set at a port's value: mass_max the value's mbar with
+        mass_bound."""
+        jumps = self.jumps
+        if not self.mass_bound or jumps is None:
+            return jumps
+        return replace(jumps, mass_max=min(float(estimate[-1]), jumps.mass_max))
 
 
 @dataclass(frozen=True)
@@ -561,6 +581,40 @@ def jump_bound(coef, E1, E2, steps):
     norms = np.column_stack([np.linalg.norm(steps @ E1.T, axis=1),
                              np.linalg.norm(steps @ E2.T, axis=1)])
     return coef @ norms.sum(axis=0)
+
+
+def payload_mass_bound(state, error, frame, u, torque_bound, load_error=0.0):
+    """The largest mass of a point payload of the set that a torque error within
+    `torque_bound` allows, at a PlantState under the control u (set membership).
+
+    With `payload_cones`' notation the payload puts `tau_P = J_c^T F`, `F = -Lambda
+    e_c(u)`, on the arm, and over the ball of c (radius rho about c0, A's largest
+    eigenvalue there at most a)::
+
+        |tau_P| >= m / (1 + m a) s e,   s = sigma_min(J_c0) - rho |J_r|,
+                                        e = |e_c0(u)| - rho (|alpha(u)| + |omega|^2),
+
+    (`|J_c^T F| >= sigma_min(J_c) |F|`, `Lambda >= m / (1 + m a) I`), times `1 -
+    load_error` (the state's own error: a measured velocity's effect on e). So `|tau_P|
+    <= torque_bound` (a 2-norm) gives `m <= b / (s e - a b)` where `s e > a b`, inf
+    elsewhere (the state then tells nothing). A point mass only (inertia_max 0).
+    """
+    J, bias = _point_kinematics(state, frame, error.center)
+    J_r, J_c = J[:3], J[3:]
+    Minv_J = state.solve_mass(J.T)
+    sigma_r = sqrt(max(np.linalg.eigvalsh(J_r @ Minv_J[:, :3])[-1], 0.0))  # |L^-1 J_r^T|
+    high = sqrt(max(np.linalg.eigvalsh(J_c @ Minv_J[:, 3:])[-1], 0.0))
+    rho = error.radius
+    a = (high + rho * sigma_r) ** 2
+    s = np.linalg.svd(J_c, compute_uv=False)[-1] - rho * np.linalg.norm(J_r, 2)
+    gravity = state.model.plant.gravity_field().gravity_vector()
+    e_c = J_c @ (state.Minv_B @ u + state.vdot_drift) + bias.translational() - gravity
+    alpha = J_r @ (state.Minv_B @ u + state.vdot_drift) + bias.rotational()
+    omega = J_r @ state.v
+    e = float(np.linalg.norm(e_c)) - rho * (float(np.linalg.norm(alpha)) + float(omega @ omega))
+    load = (1.0 - load_error) * max(s, 0.0) * max(e, 0.0)  # |tau_P| >= m / (1 + m a) load
+    b = float(torque_bound)
+    return b / (load - a * b) if load > a * b else np.inf
 
 
 def _point_kinematics(state, frame, point):

@@ -163,7 +163,8 @@ def test_the_jumps_bounded_apart_are_the_payload_free_gain_and_a_payload_needs_t
     draws: payload-free (case 3, 0+[0,4] kg), the campaign's estimator (the jumps bounded
     apart, read at its own sample) tracks at less than half the former estimator's cost
     over the nominal filter (its rate bound covering the jumps, read a period late:
-    measured 3.90 and 1.63), both bounds holding; with the payload drawn (case 7, 4+[0,4]
+    measured 3.97 and 1.25, 1.69 without the mass bound: tests/test_mass_bound.py), both
+    bounds holding; with the payload drawn (case 7, 4+[0,4]
     kg) its bound holds at every plant step, and the same observer without the jumps'
     bounds fails (at 1660 plant steps)."""
     from benchmarks.rate_bound_cost import estimator_config, tracking

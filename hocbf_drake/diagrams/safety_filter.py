@@ -135,7 +135,8 @@ def add_safety_filter(builder: DiagramBuilder, *, model: ModelBase, hocbfs: Sequ
             updates). With `actuation_delay=1` it reads the control through
             a one-period hold (what the plant got). An observer with `jumps`
             gives the rows `EstimatedTorqueError(jumps=)` (the filter then
-            solves a cone program).
+            solves a cone program), with `other_error` also its mass bound
+            (`mass_bound=True`).
         **controller_kwargs: further HocbfClfController arguments (clfs,
             control_weight, infeasibility_policy, check_initial_state, solver,
             fallback, model_error, ...).
@@ -189,7 +190,8 @@ def add_safety_filter(builder: DiagramBuilder, *, model: ModelBase, hocbfs: Sequ
         if estimator.period != dt:
             raise ValueError(f"the estimator's period {estimator.period!r} s is not the "
                              f"filter's dt={dt!r} s: its bound covers one of its own periods")
-        estimate = EstimatedTorqueError(jumps=estimator.jumps, age=0 if estimator.current else 1)
+        estimate = EstimatedTorqueError(jumps=estimator.jumps, age=0 if estimator.current else 1,
+                                        mass_bound=estimator.bounds_mass)
         controller_kwargs["model_error"] = [*as_model_errors(
             controller_kwargs.get("model_error")), estimate]
     controller = HocbfClfController(model=model, hocbfs=hocbfs, dt=dt,

@@ -466,7 +466,7 @@ class PlantRows:
         self.row_owner = None  # one QP row per HOCBF (RowSource)
         self.row_labels = [""] * len(self._hocbfs)  # no row stands for a vertex
         self._errors = _numeric_errors(model, as_model_errors(model_error))
-        self.vector_inputs = {e.port: 2 * model.num_velocities for e, _ in self._errors
+        self.vector_inputs = {e.port: e.port_size(model.num_velocities) for e, _ in self._errors
                               if isinstance(e, EstimatedTorqueError)}
         self._slices = []
         start = 0
@@ -617,9 +617,9 @@ class PlantRows:
                 nv = self._model.num_velocities
                 estimate = np.asarray(state.inputs[error.port], dtype=float)
                 wMinv = state.solve_mass(w.T).T
-                mu += np.abs(wMinv) @ estimate[nv:] - wMinv @ estimate[:nv]
+                mu += np.abs(wMinv) @ estimate[nv:2 * nv] - wMinv @ estimate[:nv]
                 if error.jumps is not None:  # the steps since the estimate's control, as one
-                    coef, E1, E2 = jump_terms(state, error.jumps, frame, w)
+                    coef, E1, E2 = jump_terms(state, error.payload(estimate), frame, w)
                     made = np.asarray(state.inputs[CONTROL_HISTORY], dtype=float)
                     made = made[np.isfinite(made).all(axis=1)]  # NaN: before the first output
                     if not made.size:  # the first control: the estimate's initial bound's
@@ -662,7 +662,7 @@ class PlantRows:
                     box = box + bound + gain * np.abs(state.v)
             else:  # an EstimatedTorqueError: r +- E
                 estimate = np.asarray(state.inputs[error.port], dtype=float)
-                center, box = center + estimate[:nv], box + estimate[nv:]
+                center, box = center + estimate[:nv], box + estimate[nv:2 * nv]
         return center, box, ball
 
     def _velocity_slopes(self, state, w, psi, k):

@@ -34,6 +34,7 @@ model's, a one-sample delay by prediction, and the noise), or "estimator"
 payload and friction bounds).
 """
 
+import dataclasses
 import functools
 import time
 from dataclasses import dataclass
@@ -96,6 +97,9 @@ PAYLOAD_FRAME = "iiwa_link_7"
 #: The three filters compared, nominal rows, robust rows, robust rows with the estimator.
 FILTERS = ("nominal", "robust", "estimator")
 VIOLATION = -1e-3  # a barrier below this counts as a violation
+#: The observer's mass bound's relative error of the payload's load at the measured state
+#: (`observer_mass_bound`; the velocity noise's part measured at most 0.04 %: tests).
+LOAD_ERROR = 0.01
 
 
 #: The robustness case (examples/arm_robust.py, `hocbf-drake campaign robust`), the hand
@@ -176,6 +180,10 @@ class ArmConfig:
             rate between them.
         observer_current: the filter reads the observer's estimate of its
             own sample (MomentumObserver `current`), not the one before.
+        observer_mass_bound: with observer_jumps, the observer bounds the
+            payload's mass online (MomentumObserver `other_error`: the
+            damping error the robust rows state, `load_error` LOAD_ERROR),
+            and the jumps' bounds take the set up to that mass.
     """
 
     waypoints: tuple = (
@@ -217,6 +225,7 @@ class ArmConfig:
     observer_rate: float = 3.0
     observer_jumps: bool = False
     observer_current: bool = False
+    observer_mass_bound: bool = False
     velocity_slopes: str = "state"
 
     def __post_init__(self):
@@ -283,11 +292,15 @@ def model_errors(config, control_plant):
                ] if config.sampled_data else []
     if config.filter == "estimator":
         return sampled  # the payload and friction come from the observer
-    damping = np.array([control_plant.GetJointByName(f"iiwa_joint_{i}").default_damping()
+    return [payload_set(config), damping_error(config, control_plant), *sampled]
+
+
+def damping_error(config, plant):
+    """The damping error the robust rows state: up to damping_bound times each joint's
+    damping in `plant`, an AdditiveError on the torque."""
+    damping = np.array([plant.GetJointByName(f"iiwa_joint_{i}").default_damping()
                         for i in range(1, 8)])
-    return [payload_set(config),
-            AdditiveError(0.0, on="torque", velocity_gain=config.damping_bound * damping),
-            *sampled]
+    return AdditiveError(0.0, on="torque", velocity_gain=config.damping_bound * damping)
 
 
 def payload_set(config):
@@ -353,19 +366,23 @@ def _observer(config, mb):
     initial = config.payload_mass_max * 9.81 * reach  # |tau| of the heaviest payload at rest
     rate = config.observer_rate * initial
     M = plant.CalcMassMatrix(context)  # at rest at the first waypoint
-    # from the positions (exact here) the velocity noise does not enter the estimate
+    # from the positions (exact here) the velocity noise enters only through g (its Gamma)
     noise = {} if config.observer_momentum == "positions" else dict(
         velocity_noise_bound=config.velocity_noise)
     gains = np.minimum(config.observer_gain, bound_optimal_gains(
         M, period=config.dt, rate_bound=rate, **noise))
     jumps = dict(jumps=payload_set(config)) if config.observer_jumps else {}
+    if config.observer_jumps and config.observer_mass_bound:
+        jumps.update(other_error=damping_error(config, plant), load_error=LOAD_ERROR)
     return MomentumObserver(model=mb.model, period=config.dt, gain=gains, rate_bound=rate,
                             initial_bound=initial, quadrature_bound=1e-2,
+                            velocity_noise_bound=config.velocity_noise,
+                            plant_step=config.time_step,
                             momentum_from=config.observer_momentum,
                             horizon=filter_horizon(config.dt, actuation_delay=config.delay_steps,
                                                    plant_step=config.time_step,
                                                    current=config.observer_current),
-                            current=config.observer_current, **jumps, **noise)
+                            current=config.observer_current, **jumps)
 
 
 def _add_point_mass(plant, instance, name, mass, position):
@@ -589,17 +606,20 @@ def estimate_steps(result, parts):
     observer = parts["observer"]
     if observer.current:  # read at once: the log's next sample (published after the update)
         j = j + 1
-    bound = estimate[j, 7:]
+    bound = estimate[j, 7:14]
     if observer.jumps is not None:  # the jumps after the estimate's sample, bounded apart
         made = result.t[k] - (0.0 if observer.current else parts["config"].dt)
-        bound = bound + _jumps_since(result, parts, t, made)
+        masses = estimate[j, 14] if observer.bounds_mass else np.full(
+            t.size, observer.jumps.mass_max)
+        bound = bound + _jumps_since(result, parts, t, made, masses)
     return t, tau, estimate[j, :7], bound
 
 
-def _jumps_since(result, parts, t, since):
+def _jumps_since(result, parts, t, since, masses):
     """Per plant step t_n, the observer's per-joint bound (`robust.jump_terms` at the state
-    of that step) on the torque error's move by the control's steps since since_n: the map
-    of their sum, the control applied at t_n less the one applied at since_n."""
+    of that step, the payload set up to masses_n kg) on the torque error's move by the
+    control's steps since since_n: the map of their sum, the control applied at t_n less
+    the one applied at since_n."""
     config, model = parts["config"], parts["model"].model
     jumps = parts["observer"].jumps
     frame = payload_frame(model, jumps)
@@ -610,7 +630,8 @@ def _jumps_since(result, parts, t, since):
     total = np.zeros((t.size, 7))
     for n in np.flatnonzero((u != held).any(axis=1)):
         state = model.state_at(x[n])
-        coef, E1, E2 = jump_terms(state, jumps, frame, state.mass_matrix)
+        coef, E1, E2 = jump_terms(state, dataclasses.replace(jumps, mass_max=masses[n]), frame,
+                                  state.mass_matrix)
         total[n] = jump_bound(coef, E1, E2, u[n] - held[n])
     return total
 
@@ -621,8 +642,13 @@ def estimate_check(result, parts):
     "estimate_bound_slack" (the least `E_k - |tau_ext - r_k|`, N m)}."""
     _, tau, r, bound = estimate_steps(result, parts)
     slack = bound - np.abs(tau - r)
-    return {"estimate_bound_failures": int(np.count_nonzero((slack < 0).any(axis=1))),
-            "estimate_bound_slack": float(slack.min())}
+    check = {"estimate_bound_failures": int(np.count_nonzero((slack < 0).any(axis=1))),
+             "estimate_bound_slack": float(slack.min())}
+    if parts["observer"].bounds_mass:  # mbar against the unknown payload the arm carries
+        masses = parts["estimate"][1][:, 14]
+        check.update(mass_bound_failures=int(np.count_nonzero(
+            masses < parts["config"].payload_mass)), mass_bound_end=float(masses[-1]))
+    return check
 
 
 def outcome(result, parts, wall_seconds):

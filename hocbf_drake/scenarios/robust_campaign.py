@@ -94,7 +94,7 @@ class RobustCase:
         return ArmConfig(**{**SWEEP, "duration": duration}, filter=filter_,
                          time_step=TIME_STEP, dt=DT, observer_momentum=momentum,
                          observer_rate=rate, observer_gain=gain, observer_jumps=True,
-                         observer_current=True,
+                         observer_current=True, observer_mass_bound=True,
                          payload_known=self.known, payload_mass=self.payload_mass,
                          payload_com=self.payload_com, payload_com_center=COM_CENTER,
                          payload_com_radius=COM_RADIUS, payload_mass_max=self.width,
@@ -154,7 +154,9 @@ def summarize(records, parameters=None):
     violated: runs with a barrier below -1e-3; worst: the least barrier of any run;
     refused: runs whose bound the filter refused at the start; bound_failed: runs where the
     estimator's stated bound failed at some plant step (scenarios.arm.estimate_check; 0 for
-    the other filters), bound_slack: its least slack (N m; inf: none); tracking_rms: the median
+    the other filters), bound_slack: its least slack (N m; inf: none); mass_failed: runs
+    where the observer's mass bound fell below the payload the arm carried at some sample;
+    tracking_rms: the median
     over the setting's runs; tracking_ratio: that median over the nominal filter's.
     """
     out: dict[tuple, dict[str, dict]] = {}
@@ -164,7 +166,8 @@ def summarize(records, parameters=None):
         cell = out.setdefault(setting, {name: {"runs": 0, "violated": 0, "worst": np.inf,
                                                "refused": 0, "infeasible_qps": 0,
                                                "bound_failed": 0, "bound_slack": np.inf,
-                                               "tracking": []} for name in FILTERS})
+                                               "mass_failed": 0, "tracking": []}
+                                        for name in FILTERS})
         for name in FILTERS:
             row, entry = record[name], cell[name]
             entry["runs"] += 1
@@ -175,6 +178,7 @@ def summarize(records, parameters=None):
             entry["worst"] = min(entry["worst"], row["min_barrier"])
             entry["infeasible_qps"] += row["infeasible_qps"]
             entry["bound_failed"] += int(row.get("estimate_bound_failures", 0) > 0)
+            entry["mass_failed"] += int(row.get("mass_bound_failures", 0) > 0)
             entry["bound_slack"] = min(entry["bound_slack"],
                                        row.get("estimate_bound_slack", np.inf))
             entry["tracking"].append(row["tracking_rms"])
@@ -210,6 +214,8 @@ def report(summary):
                  f"{sum(e['bound_failed'] for e in estimator)} of "
                  f"{sum(e['runs'] - e['refused'] for e in estimator)} runs; least slack "
                  f"{min(e['bound_slack'] for e in estimator):+.3f} N m")
+    lines.append(f"its mass bound below the payload the arm carried: in "
+                 f"{sum(e['mass_failed'] for e in estimator)} runs")
     return lines
 
 

@@ -174,7 +174,7 @@ class DiagnosticsLayout:
 
 
 def _estimate(value):
-    """r of an estimate port's (r, E)."""
+    """r of an estimate port's (r, E) or (r, E, mbar)."""
     return value[:value.size // 2]
 
 

@@ -65,10 +65,26 @@ the mean of tau_ext with the same weights, Delta on average from t_k (so
 error `|dq_j| <= dq` puts `M (n_k - 2 n_{k-1} + n_{k-2}) / Delta^2` into
 tau_hat; filtered, those second differences telescope to first ones, within
 `4 |M| dq`: so `alpha 4 |M| dq / Delta^2` in place of the velocity noise's
-term (g_{k-1} still reads v: its error is the quadrature bound's). Where
-positions are measured far better than velocities (an encoder against a
-differentiated or filtered velocity), the bound is that much smaller. The
-first update only records pbar_1 (E grows by rho Delta).
+term. Where positions are measured far better than velocities (an encoder
+against a differentiated or filtered velocity), the bound is that much
+smaller. The first update only records pbar_1 (E grows by rho Delta).
+
+g reads v in either form: under the velocity noise `|dv_j| <= dv` its
+error is at most `Gamma = |dg/dv| dv + sum_jk |dM_jk/dq| dv_j dv_k / 2` per
+joint (g's v part is the joints' forces, linear in v here, and dT/dq, a
+quadratic whose v-Jacobian is `(dM/dq_i) v`: one AutoDiffXd pass on (q, v)),
+which joins eps (`alpha Gamma_{k-1}` from the positions, the mean of Gamma_{k-1}
+and Gamma_k from the velocity).
+
+A discrete plant (`plant_step` h) is not the continuous model the windows
+assume: its position update `q_{n+1} = q_n + h v_{n+1}` makes `q_k - q_{k-1}`
+a right-endpoint sum of v, the integral shifted by h/2, so the triangle's
+peak falls h/2 after the control's step that the term `B (u_{k-2} +
+u_{k-1}) / 2` puts there, and the estimate takes in up to `(h / 2) / Delta`
+of `|B (u_{k-1} - u_{k-2})|` (the triangle's weight over h/2); the
+velocity's form is given a whole step (`(h / Delta) |B Delta u|`: its
+endpoints' alignment with the plant's step is not relied on). Both join
+eps at the update that reads the step.
 
 A payload's torque error is not smooth: at a state it is affine in the
 control (the payload's inertia times the acceleration), so it jumps at each
@@ -90,18 +106,39 @@ made since and of the one it is choosing (`add_safety_filter` wires both).
 The periods are the filter's: a discrete MultibodyPlant's sampled state
 port shows an update at t_k the state after its own step at t_k, which
 still applied u_{k-1}, so each period of states holds one control.
+
+With `other_error` too (the torque error besides the payload, an
+AdditiveError on the torque) the observer bounds the payload's mass online
+(set membership): at each sample the torque error under the control held is
+within `|r_k| + (E_k at t_k)` of zero per joint, the rest of it within the
+stated bound (at `|v| + dv`), so the payload's own part has a 2-norm of at
+most `b_k = | |r_k| + e_k + d_k |`, and `robust.payload_mass_bound` turns
+that into a mass: `m <= mbar_k = min(mbar_{k-1}, b_k / (s e - a b_k))`.
+Each bound holds if the one before did (e_k takes the jumps with
+mbar_{k-1}), from mbar_0 = the set's mass_max. The jumps' bounds, the
+observer's and a filter's (`EstimatedTorqueError(mass_bound=True)`), then
+take the set with mass_max = mbar_k: a run whose arm carries less than the
+set's largest payload stops paying for it once the estimate shows it. The
+output is then (r, E, mbar), 2 nv + 1 values.
 """
 
+import dataclasses
 from typing import Any
 
 import numpy as np
-from pydrake.autodiffutils import InitializeAutoDiff
-from pydrake.multibody.tree import MultibodyForces
+from pydrake.autodiffutils import ExtractGradient, InitializeAutoDiff
+from pydrake.multibody.tree import MultibodyForces, MultibodyForces_
 from pydrake.systems.framework import BasicVector, InputPort, LeafSystem, OutputPort
 
 from hocbf_drake.aliases import Vector
 from hocbf_drake.multibody.numeric import payload_frame
-from hocbf_drake.robust import PayloadError, jump_bound, jump_terms
+from hocbf_drake.robust import (
+    AdditiveError,
+    PayloadError,
+    jump_bound,
+    jump_terms,
+    payload_mass_bound,
+)
 
 __all__ = ["MomentumObserver", "bound_optimal_gains", "filter_horizon"]
 
@@ -121,7 +158,8 @@ class MomentumObserver(LeafSystem):
     Inputs: the model's `state` x = (q, v) and the `applied_control` u held
     since the last sample (the filter's output, or what the plant got).
     Output: `estimate` (r, E), 2 nv values: the torque error estimate and
-    the bound of its error over the next period and the horizon.
+    the bound of its error over the next period and the horizon; with
+    `other_error`, (r, E, mbar), mbar the payload's mass bound.
 
     Args:
         model: a numeric MultibodyModel's model (a PlantModel) whose q and v
@@ -133,7 +171,8 @@ class MomentumObserver(LeafSystem):
             (one value or nv).
         initial_bound: E_0, the largest `|tau_ext|` at t = 0 per joint (N m).
         velocity_noise_bound: dv, the largest error of the measured v per
-            joint (rad/s), >= 0 (with momentum_from="velocity").
+            joint (rad/s), >= 0: in the momentum (momentum_from="velocity"),
+            in g (Gamma, either form) and in `other_error`'s viscous part.
         quadrature_bound: eps, the trapezoid rule's error of the mean of the
             rest over a period per joint (N m), >= 0.
         momentum_from: "velocity" (p = M v, the measured v) or "positions"
@@ -150,20 +189,43 @@ class MomentumObserver(LeafSystem):
             (a Drake unrestricted update), so that a filter sampling at the
             same instants reads the estimate of that sample, not of the one
             before (`filter_horizon(current=True)`: a period shorter).
+        other_error: with `jumps` (a point mass: inertia_max 0), the torque
+            error besides the payload (an AdditiveError on the torque): the
+            observer then bounds the payload's mass online (see the module);
+            or None.
+        load_error: the relative error of the payload's load computed at the
+            measured state (`robust.payload_mass_bound`), in [0, 1).
+        plant_step: h (s), a discrete plant's step, in [0, period]: its
+            control acts up to a step off the samples (see the module).
 
     Raises:
         ValueError: a bad period, gain, bound or horizon; a model whose
-            qdot != v; a jumps frame the plant does not have.
+            qdot != v; a jumps frame the plant does not have; an
+            other_error without jumps, not on the torque, or beside a payload
+            with inertia; a load_error outside [0, 1).
     """
 
     def __init__(self, *, model: Any, period: float, gain: float | Vector, rate_bound: Vector,
                  initial_bound: Vector, velocity_noise_bound: float = 0.0,
                  quadrature_bound: float = 0.0, momentum_from: str = "velocity",
                  position_noise_bound: float = 0.0, horizon: float = 0.0,
-                 jumps: PayloadError | None = None, current: bool = False):
+                 jumps: PayloadError | None = None, current: bool = False,
+                 other_error: AdditiveError | None = None, load_error: float = 0.0,
+                 plant_step: float = 0.0):
         super().__init__()
         if jumps is not None and not isinstance(jumps, PayloadError):
             raise ValueError(f"jumps={jumps!r} must be a PayloadError or None")
+        if other_error is not None and not (
+                isinstance(other_error, AdditiveError) and other_error.on == "torque"
+                and jumps is not None and jumps.inertia_max == 0.0):
+            raise ValueError(f"other_error={other_error!r} must be an AdditiveError on the "
+                             "torque, beside jumps of a point mass (inertia_max 0): the "
+                             f"mass bound's set (jumps={jumps!r})")
+        if not (isinstance(load_error, (int, float)) and 0.0 <= load_error < 1.0):
+            raise ValueError(f"load_error={load_error!r} must be a number in [0, 1)")
+        if not (isinstance(plant_step, (int, float)) and 0.0 <= plant_step <= period):
+            raise ValueError(f"plant_step={plant_step!r} must be a number of seconds in [0, "
+                             f"period={period!r}]")
         if momentum_from not in ("velocity", "positions"):
             raise ValueError(f"momentum_from={momentum_from!r} must be 'velocity' or "
                              "'positions'")
@@ -200,20 +262,32 @@ class MomentumObserver(LeafSystem):
         self._positions = momentum_from == "positions"
         self._jumps = jumps
         self._jump_frame = None if jumps is None else payload_frame(model, jumps)
+        self._other: tuple[np.ndarray, np.ndarray] | None = None
+        self._ball = 0.0
+        if other_error is not None:
+            self._other = other_error.sized(nv)
+            if other_error.norm == "2":
+                self._ball = float(self._other[0][0])
+        self._load_error = float(load_error)
+        # the window's offset at the control's step over Delta: h/2 from the positions (the
+        # plant's q_{n+1} = q_n + h v_{n+1}: a right-endpoint sum), h from the velocity
+        self._shift = float(plant_step) / float(period) * (0.5 if self._positions else 1.0)
         plant = model.plant
         self._forces = MultibodyForces(plant)
         self._autodiff = plant.ToAutoDiffXd()
         self._autodiff_context = self._autodiff.CreateDefaultContext()
         self._autodiff_context.SetTimeStateAndParametersFrom(model._context)
+        self._autodiff_forces = MultibodyForces_[type(self._autodiff_context.get_time())](
+            self._autodiff)
         self._nv = nv
         self._state_port = self.DeclareVectorInputPort("state", model.num_states)
         self._control_port = self.DeclareVectorInputPort("applied_control", model.num_controls)
-        # memory: p_{k-1}, g_{k-1}, |e_k| bound, u_{k-2}, and with positions q_{k-1} and
-        # M_{k-1} (p is then pbar_{k-1}, NaN before the first); output: (r_k, E_k)
+        # memory: p_{k-1}, g_{k-1}, |e_k| bound, u_{k-2}, with positions q_{k-1} and
+        # M_{k-1} (p is then pbar_{k-1}, NaN before the first), and the bound of g_{k-1}'s
+        # error under the velocity noise; output: (r_k, E_k[, mbar_k])
         self._memory = self.DeclareDiscreteState(
-            3 * nv + model.num_controls + (nv + nv * nv if self._positions else 0))
-        self._estimate = self.DeclareDiscreteState(BasicVector(np.concatenate(
-            [np.zeros(nv), self._E0 + self._ahead])))
+            4 * nv + model.num_controls + (nv + nv * nv if self._positions else 0))
+        self._estimate = self.DeclareDiscreteState(BasicVector(self._initial_estimate()))
         self._estimate_port = self.DeclareStateOutputPort("estimate", self._estimate)
         self._current = bool(current)
         if self._current:  # Drake runs unrestricted updates before the discrete ones
@@ -246,6 +320,22 @@ class MomentumObserver(LeafSystem):
         """The payload set whose torque error's jumps at the control's steps are bounded
         apart (the output bound then leaves out those after its sample), or None."""
         return self._jumps
+
+    @property
+    def bounds_mass(self) -> bool:
+        """Whether the output ends with the payload's mass bound mbar (`other_error`)."""
+        return self._other is not None
+
+    def _initial_estimate(self):
+        """(r, E[, mbar]) before the first update: 0, E_0 + rho (Delta + H), mass_max."""
+        mass = [float(self._jumps.mass_max)] if self.bounds_mass else []  # type: ignore[union-attr]
+        return np.concatenate([np.zeros(self._nv), self._E0 + self._ahead, mass])
+
+    def _mass_of(self, estimate):
+        """mbar of an output (r, E[, mbar]): the set's mass_max without other_error."""
+        if self.bounds_mass:
+            return float(estimate[-1])
+        return None if self._jumps is None else float(self._jumps.mass_max)
 
     @property
     def _ahead(self):
@@ -284,14 +374,59 @@ class MomentumObserver(LeafSystem):
         return (M @ x[model.num_positions:], tau + self._kinetic_gradient(x) + tau0, M,
                 B, state)
 
-    def _jump(self, state, M, step):
+    def _step_shift(self, B, step):
+        """`(h / Delta) |B Delta u|` per joint (h / 2 from the positions; see the module):
+        the momentum's window is off at the control's step `Delta u` (0 at the first
+        control, NaN)."""
+        if self._shift == 0.0 or not np.isfinite(step).all():
+            return np.zeros(self._nv)
+        return self._shift * np.abs(B @ step)
+
+    def _velocity_noise_in_g(self, x):
+        """Gamma (see the module) at x: the bound of g's error when v is off by <= dv
+        (zeros without velocity noise)."""
+        nv = self._nv
+        if not self._dv.any():
+            return np.zeros(nv)
+        model = self._model
+        plant, context = self._autodiff, self._autodiff_context
+        full = model.plant.GetPositionsAndVelocities(model.state_at(x).context())
+        nq = model.plant.num_positions()
+        seeds = np.zeros((full.size, 2 * nv))
+        seeds[model._positions, np.arange(model.num_positions)] = 1.0
+        seeds[nq + np.asarray(model._velocities), nv + np.arange(nv)] = 1.0
+        plant.SetPositionsAndVelocities(context, InitializeAutoDiff(full, seeds))
+        ix = model._velocities
+        M = plant.CalcMassMatrix(context)[np.ix_(ix, ix)]
+        plant.CalcForceElementsContribution(context, self._autodiff_forces)
+        forces = ExtractGradient(plant.CalcGeneralizedForces(context, self._autodiff_forces)[ix])
+        # dM[i, j, k] = d M_jk / d q_i; d (dT/dq_i) / dv_j = (dM/dq_i v)_j
+        dM = np.moveaxis(ExtractGradient(M.reshape(-1)).reshape(nv, nv, 2 * nv)[:, :, :nv],
+                         2, 0)
+        slope = forces[:, nv:] + dM @ x[model.num_positions:]
+        return np.abs(slope) @ self._dv + 0.5 * (np.abs(dM) @ self._dv) @ self._dv
+
+    def _jump(self, state, M, step, mass):
         """J: per joint the bound on the torque error's jump at a control step `step` (0
         without `jumps`, and at the first control, NaN steps): robust.jump_terms with the
-        joints as rows (w = M)."""
+        joints as rows (w = M), the payload set's mass_max `mass` (mbar)."""
         if self._jumps is None or not np.isfinite(step).all():
             return np.zeros(self._nv)
-        coef, E1, E2 = jump_terms(state, self._jumps, self._jump_frame, M)
+        jumps = self._jumps if mass == self._jumps.mass_max else dataclasses.replace(
+            self._jumps, mass_max=mass)
+        coef, E1, E2 = jump_terms(state, jumps, self._jump_frame, M)
         return jump_bound(coef, E1, E2, step)
+
+    def _mass_bound(self, state, u, r, e, mass):
+        """[mbar_k] (see the module): the least of mbar_{k-1} = `mass` and what the
+        estimate r with its bound e at t_k allows; [] without other_error (no mbar)."""
+        if self._other is None:
+            return []
+        bound, gain = self._other
+        rest = (bound if self._ball == 0.0 else 0.0) + gain * (np.abs(state.v) + self._dv)
+        reach = float(np.linalg.norm(np.abs(r) + e + rest)) + self._ball
+        return [min(mass, payload_mass_bound(state, self._jumps, self._jump_frame, u, reach,
+                                             self._load_error))]
 
     def _kinetic_gradient(self, x):
         """dT/dq at x, exact: one AutoDiffXd pass seeded on the model's q."""
@@ -313,9 +448,9 @@ class MomentumObserver(LeafSystem):
         if self._positions:  # no pbar yet
             memory = [np.full(nv, np.nan), g, self._E0, np.full(nu, np.nan),
                       x[:self._model.num_positions], M.ravel()]
+        memory.append(self._velocity_noise_in_g(x))
         discrete_state.set_value(self._memory, np.concatenate(memory))
-        discrete_state.set_value(self._estimate, np.concatenate(
-            [np.zeros(self._nv), self._E0 + self._ahead]))
+        discrete_state.set_value(self._estimate, self._initial_estimate())
 
     def _start_current(self, context, state):
         values = state.get_mutable_discrete_state()
@@ -336,34 +471,42 @@ class MomentumObserver(LeafSystem):
             return self._update_from_positions(context, discrete_state)
         nv, dt, alpha = self._nv, self._dt, self._alpha
         memory = context.get_discrete_state(self._memory).value()
-        r = context.get_discrete_state(self._estimate).value()[:nv]
+        estimate = context.get_discrete_state(self._estimate).value()
+        r, mass = estimate[:nv], self._mass_of(estimate)
         p_prev, g_prev, e_prev = memory[:nv], memory[nv:2 * nv], memory[2 * nv:3 * nv]
-        u_before = memory[3 * nv:]
-        p, g, M, B, state = self._terms(self._state_port.Eval(context))
+        nu = self._model.num_controls
+        u_before, gamma_prev = memory[3 * nv:3 * nv + nu], memory[3 * nv + nu:]
+        x = self._state_port.Eval(context)
+        p, g, M, B, state = self._terms(x)
+        gamma = self._velocity_noise_in_g(x)
         u = self._control_port.Eval(context)
-        jump = self._jump(state, M, u - u_before)  # at t_{k-1}: the window's start
+        jump = self._jump(state, M, u - u_before, mass)  # at t_{k-1}: the window's start
         tau_hat = (p - p_prev) / dt - B @ u - 0.5 * (g_prev + g)
         r = r + alpha * (tau_hat - r)
-        e = (1.0 - alpha) * (e_prev + self._rho * dt + jump) + alpha * (0.5 * self._rho * dt
-                                                                         + self._eps)
+        e = (1.0 - alpha) * (e_prev + self._rho * dt + jump) + alpha * (
+            0.5 * self._rho * dt + self._eps + 0.5 * (gamma_prev + gamma)
+            + self._step_shift(B, u - u_before))
         noise = alpha * 2.0 * np.abs(M) @ self._dv / dt
-        discrete_state.set_value(self._memory, np.concatenate([p, g, e, u]))
-        discrete_state.set_value(self._estimate, np.concatenate([r, e + self._ahead + noise]))
+        discrete_state.set_value(self._memory, np.concatenate([p, g, e, u, gamma]))
+        discrete_state.set_value(self._estimate, np.concatenate(
+            [r, e + self._ahead + noise, self._mass_bound(state, u, r, e + noise, mass)]))
 
     def _update_from_positions(self, context, discrete_state):
         """The update with momentum_from="positions" (see the module)."""
         nv, nq, nu = self._nv, self._model.num_positions, self._model.num_controls
         dt, alpha = self._dt, self._alpha
         memory = context.get_discrete_state(self._memory).value()
-        r = context.get_discrete_state(self._estimate).value()[:nv]
+        estimate = context.get_discrete_state(self._estimate).value()
+        r, mass = estimate[:nv], self._mass_of(estimate)
         pbar_prev, g_prev, e_prev = memory[:nv], memory[nv:2 * nv], memory[2 * nv:3 * nv]
         u_before = memory[3 * nv:3 * nv + nu]
         rest = memory[3 * nv + nu:]
-        q_prev, M_prev = rest[:nq], rest[nq:].reshape(nv, nv)
+        q_prev, M_prev = rest[:nq], rest[nq:nq + nv * nv].reshape(nv, nv)
+        gamma_prev = rest[nq + nv * nv:]
         x = self._state_port.Eval(context)
         _, g, M, B, state = self._terms(x)
         u = self._control_port.Eval(context)
-        jump = self._jump(state, M, u - u_before)
+        jump = self._jump(state, M, u - u_before, mass)
         pbar = 0.5 * (M_prev + M) @ (x[:nq] - q_prev) / dt  # the period's mean momentum
         if np.isnan(pbar_prev).any():  # the first period: pbar_0 unknown, no estimate yet
             e = e_prev + self._rho * dt + jump
@@ -372,11 +515,13 @@ class MomentumObserver(LeafSystem):
             r = r + alpha * (tau_hat - r)
             # the triangle's weight before t_{k-1}, where the jump is: 1/2
             e = (1.0 - alpha) * (e_prev + self._rho * dt + jump) + alpha * (
-                self._rho * dt + self._eps + 0.5 * jump)
+                self._rho * dt + self._eps + 0.5 * jump + gamma_prev
+                + self._step_shift(B, u - u_before))
         noise = alpha * 4.0 * np.abs(M) @ self._dq / dt**2
         discrete_state.set_value(self._memory, np.concatenate(
-            [pbar, g, e, u, x[:nq], M.ravel()]))
-        discrete_state.set_value(self._estimate, np.concatenate([r, e + self._ahead + noise]))
+            [pbar, g, e, u, x[:nq], M.ravel(), self._velocity_noise_in_g(x)]))
+        discrete_state.set_value(self._estimate, np.concatenate(
+            [r, e + self._ahead + noise, self._mass_bound(state, u, r, e + noise, mass)]))
 
 
 def filter_horizon(period: float, *, actuation_delay: int = 0, plant_step: float = 0.0,
