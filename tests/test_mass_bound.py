@@ -9,10 +9,6 @@ import dataclasses
 import numpy as np
 import pytest
 from pydrake.multibody.tree import SpatialInertia
-from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource
-from pydrake.trajectories import PiecewisePolynomial
 
 from hocbf_drake import MultibodyModel
 from hocbf_drake.multibody.arms import iiwa14_control_plant
@@ -25,6 +21,7 @@ from hocbf_drake.robust import (
     payload_mass_bound,
 )
 from hocbf_drake.systems.momentum_observer import MomentumObserver
+from tests.test_payload_jumps import PERIOD, observed_bounds
 from tests.test_robust_arm import (
     LINK7,
     _at,
@@ -36,7 +33,6 @@ from tests.test_robust_arm import (
     states,
 )
 
-PERIOD = 5 * 2.0**-10
 CENTRE, RADIUS = np.array([0.0, 0.0, 0.15]), 0.1
 ERROR = PayloadError(LINK7, mass_max=6.0, com_lower=CENTRE - RADIUS, com_upper=CENTRE + RADIUS,
                      com_radius=RADIUS)
@@ -192,28 +188,6 @@ def test_bad_mass_bound_input_is_named():
     observer = MomentumObserver(**base, jumps=ERROR, other_error=damping)
     assert observer.bounds_mass and observer.get_estimate_output_port().size() == 15
     assert not MomentumObserver(**base, jumps=ERROR).bounds_mass
-
-
-def observed_bounds(mb, x, controls, **options):
-    """The observer's E after updates 1, 2, 3 at a fixed state x, the control stepping from
-    controls[0] to controls[1] after the first period."""
-    steps = PiecewisePolynomial.ZeroOrderHold([0.0, 1.5 * PERIOD, 1.0],
-                                              np.column_stack([*controls, controls[1]]))
-    builder = DiagramBuilder()
-    observer = builder.AddSystem(MomentumObserver(
-        model=mb.model, period=PERIOD, gain=50.0, rate_bound=0.0, initial_bound=1.0,
-        **options))
-    builder.Connect(builder.AddSystem(ConstantVectorSource(x)).get_output_port(),
-                    observer.get_state_input_port())
-    builder.Connect(builder.AddSystem(TrajectorySource(steps)).get_output_port(),
-                    observer.get_applied_control_input_port())
-    simulator = Simulator(builder.Build())
-    own = observer.GetMyContextFromRoot(simulator.get_context())
-    values = []
-    for k in (1, 2, 3):
-        simulator.AdvanceTo(k * PERIOD + 1e-4)
-        values.append(observer.get_estimate_output_port().Eval(own)[7:14].copy())
-    return observer, values
 
 
 def test_a_discrete_plant_s_step_adds_its_share_of_each_control_step():

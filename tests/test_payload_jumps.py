@@ -178,6 +178,28 @@ def test_a_current_observer_is_read_at_its_own_sample_and_needs_a_period_less():
     assert filter_horizon(0.005, actuation_delay=1, plant_step=0.001) == pytest.approx(0.011)
 
 
+def observed_bounds(mb, x, controls, **options):
+    """A MomentumObserver's E after updates 1, 2, 3 at a fixed state x (gain 50 1/s, rate 0,
+    E_0 1), the control stepping from controls[0] to controls[1] after the first period."""
+    steps = PiecewisePolynomial.ZeroOrderHold([0.0, 1.5 * PERIOD, 1.0],
+                                              np.column_stack([*controls, controls[1]]))
+    builder = DiagramBuilder()
+    observer = builder.AddSystem(MomentumObserver(
+        model=mb.model, period=PERIOD, gain=50.0, rate_bound=0.0, initial_bound=1.0,
+        **options))
+    builder.Connect(builder.AddSystem(ConstantVectorSource(x)).get_output_port(),
+                    observer.get_state_input_port())
+    builder.Connect(builder.AddSystem(TrajectorySource(steps)).get_output_port(),
+                    observer.get_applied_control_input_port())
+    simulator = Simulator(builder.Build())
+    own = observer.GetMyContextFromRoot(simulator.get_context())
+    values = []
+    for k in (1, 2, 3):  # the updates read the first control, then the step, then
+        simulator.AdvanceTo(k * PERIOD + 1e-4)
+        values.append(observer.get_estimate_output_port().Eval(own)[7:14].copy())
+    return observer, values
+
+
 def test_the_observer_folds_the_step_it_saw_into_its_bound():
     """The observer's bound with jumps grows, at an update, by (1 - alpha) J of the step of
     the control it read against the one before (J = jump_bound at the joints), on top of
@@ -188,25 +210,9 @@ def test_the_observer_folds_the_step_it_saw_into_its_bound():
     error = PayloadError(LINK7, mass_max=4.0)
     x = np.concatenate([[0.0, 0.6, 0.0, -1.6, 0.0, 1.0, 0.0], np.zeros(7)])
     first, then = np.linspace(1.0, 7.0, 7), np.linspace(-3.0, 4.0, 7)
-    steps = PiecewisePolynomial.ZeroOrderHold([0.0, 1.5 * PERIOD, 1.0],
-                                              np.column_stack([first, then, then]))
     bounds = {}
     for jumps in (None, error):
-        builder = DiagramBuilder()
-        observer = builder.AddSystem(MomentumObserver(
-            model=mb.model, period=PERIOD, gain=50.0, rate_bound=0.0, initial_bound=1.0,
-            jumps=jumps))
-        builder.Connect(builder.AddSystem(ConstantVectorSource(x)).get_output_port(),
-                        observer.get_state_input_port())
-        builder.Connect(builder.AddSystem(TrajectorySource(steps)).get_output_port(),
-                        observer.get_applied_control_input_port())
-        simulator = Simulator(builder.Build())
-        own = observer.GetMyContextFromRoot(simulator.get_context())
-        values = []
-        for k in (1, 2, 3):  # the updates read first, then (the step), then
-            simulator.AdvanceTo(k * PERIOD + 1e-4)
-            values.append(observer.get_estimate_output_port().Eval(own)[7:].copy())
-        bounds[jumps is None] = values
+        observer, bounds[jumps is None] = observed_bounds(mb, x, (first, then), jumps=jumps)
         assert observer.jumps is jumps
     state = mb.model.state_at(x)
     M = state.mass_and_forces()[0]
