@@ -68,6 +68,7 @@ The forms here:
 
 from dataclasses import dataclass, replace
 from math import sqrt
+from typing import NamedTuple
 
 import numpy as np
 from pydrake.multibody.tree import JacobianWrtVariable
@@ -224,7 +225,7 @@ class EstimatedTorqueError:
         jumps = self.jumps
         if not self.mass_bound or jumps is None:
             return jumps
-        return replace(jumps, mass_max=min(float(estimate[-1]), jumps.mass_max))
+        return jumps.up_to(float(estimate[-1]))
 
 
 @dataclass(frozen=True)
@@ -282,6 +283,11 @@ class PayloadError:
         """Whether only the mass is unknown (a box of one point and no inertia), which
         makes the rows exact (`payload_mass_terms`)."""
         return self.inertia_max == 0.0 and tuple(self.com_lower) == tuple(self.com_upper)
+
+    def up_to(self, mass):
+        """The set of these payloads of mass at most `mass` (kg): itself where mass >=
+        mass_max (an online mass bound's set)."""
+        return self if mass >= self.mass_max else replace(self, mass_max=float(mass))
 
     @property
     def radius(self):
@@ -525,33 +531,64 @@ def payload_cones(state, error, frame, w, torque=None):
         (coef, const, cones): per row the coefficients (of t1, t2) and the
         constant of its margin `coef . t + const`; cones [(E1, e1), (E2, e2)].
     """
-    plant = state.model.plant
-    J, bias = _point_kinematics(state, frame, error.center)
-    J_r, J_c = J[:3], J[3:]
-    # |L^-1 X^T| and its least singular value from X M^-1 X^T; |L^-1 w_i|^2 = w_i M^-1 w_i
-    Minv = state.solve_mass(np.hstack([J.T, w.T]))  # M^-1 [J^T, w^T], one solve
-    Minv_J, Minv_w = Minv[:, :6], Minv[:, 6:]  # nv x 6, nv x rows
-    sigma_r = sqrt(max(np.linalg.eigvalsh(J_r @ Minv_J[:, :3])[-1], 0.0))
-    low, high = (sqrt(max(v, 0.0)) for v in np.linalg.eigvalsh(J_c @ Minv_J[:, 3:])[[0, -1]])
+    load = _payload_load(state, error, frame, w)
+    J_r, J_c, Minv_J, Minv_w, sigma_r = load.J_r, load.J_c, load.Minv_J, load.Minv_w, load.sigma_r
     rho, m, iota = error.radius, float(error.mass_max), float(error.inertia_max)
-    a = (high + rho * sigma_r) ** 2  # >= the largest eigenvalue of A anywhere in the ball
-    a_lo = max(low - rho * sigma_r, 0.0) ** 2  # <= the least
+    a = load.a
     s = np.sqrt(np.maximum((w.T * Minv_w).sum(axis=0), 0.0))  # |L^-1 w_i|
     k = s * m * sqrt(a / (1.0 + m * a))  # the Cauchy-Schwarz bound
     if iota == 0.0:  # a point mass: the force bound too, per row
         beta = np.linalg.norm(J_c @ Minv_w, axis=0) + rho * np.linalg.norm(J_r @ Minv_w, axis=0)
-        k = np.minimum(k, beta * m / (1.0 + m * a_lo))
-    omega = J_r @ state.v
-    spin = float(omega @ omega)
-    gravity = plant.gravity_field().gravity_vector()
-    E1, e1 = J_c @ state.Minv_B, J_c @ state.vdot_drift + bias.translational() - gravity
-    E2, e2 = J_r @ state.Minv_B, J_r @ state.vdot_drift + bias.rotational()
+        k = np.minimum(k, beta * m / (1.0 + m * load.a_lo))
+    spin = float(load.omega @ load.omega)
     c2 = k * rho + s * sigma_r * iota
     const = c2 * spin
     if torque is not None:  # |e_c + J_c M^-1 d| <= |e_c| + max |J_c M^-1 d|, alpha alike
         const = const + k * torque_reach(Minv_J[:, 3:].T, *torque) + c2 * torque_reach(
             Minv_J[:, :3].T, *torque)
-    return np.column_stack([k, c2]), const, [(E1, e1), (E2, e2)]
+    return np.column_stack([k, c2]), const, [(load.E1, load.e1), (load.E2, load.e2)]
+
+
+class _Load(NamedTuple):
+    """A payload set's point at a PlantState, in `payload_cones`' notation: the Jacobians,
+    M^-1 [J^T, w^T], sigma_r = |L^-1 J_r^T|, A's eigenvalue bounds over the ball (a >= the
+    largest, a_lo <= the least), e_c(u) = E1 u + e1, alpha(u) = E2 u + e2 (e1 and e2 from
+    the point's bias acceleration, rotational and translational, and gravity), omega."""
+
+    J_r: np.ndarray
+    J_c: np.ndarray
+    Minv_J: np.ndarray
+    Minv_w: np.ndarray
+    sigma_r: float
+    a: float
+    a_lo: float
+    E1: np.ndarray
+    e1: np.ndarray
+    E2: np.ndarray
+    e2: np.ndarray
+    omega: np.ndarray
+    bias_r: np.ndarray
+    bias_t: np.ndarray
+    gravity: np.ndarray
+
+
+def _payload_load(state, error, frame, w):
+    """`_Load` of the set `error` at a PlantState, with the rows' w (rows x nv; 0 rows: none)."""
+    J, bias = _point_kinematics(state, frame, error.center)
+    J_r, J_c = J[:3], J[3:]
+    # |L^-1 X^T| and its least singular value from X M^-1 X^T; |L^-1 w_i|^2 = w_i M^-1 w_i
+    Minv = state.solve_mass(np.hstack([J.T, w.T]))  # M^-1 [J^T, w^T], one solve
+    Minv_J = Minv[:, :6]  # nv x 6
+    sigma_r = sqrt(max(np.linalg.eigvalsh(J_r @ Minv_J[:, :3])[-1], 0.0))
+    low, high = (sqrt(max(v, 0.0)) for v in np.linalg.eigvalsh(J_c @ Minv_J[:, 3:])[[0, -1]])
+    rho = error.radius
+    gravity = state.model.plant.gravity_field().gravity_vector()
+    bias_r, bias_t = bias.rotational(), bias.translational()
+    return _Load(J_r=J_r, J_c=J_c, Minv_J=Minv_J, Minv_w=Minv[:, 6:], sigma_r=sigma_r,
+                 a=(high + rho * sigma_r) ** 2, a_lo=max(low - rho * sigma_r, 0.0) ** 2,
+                 E1=J_c @ state.Minv_B, e1=J_c @ state.vdot_drift + bias_t - gravity,
+                 E2=J_r @ state.Minv_B, e2=J_r @ state.vdot_drift + bias_r,
+                 omega=J_r @ state.v, bias_r=bias_r, bias_t=bias_t, gravity=gravity)
 
 
 def jump_terms(state, error, frame, w):
@@ -599,19 +636,14 @@ def payload_mass_bound(state, error, frame, u, torque_bound, load_error=0.0):
     <= torque_bound` (a 2-norm) gives `m <= b / (s e - a b)` where `s e > a b`, inf
     elsewhere (the state then tells nothing). A point mass only (inertia_max 0).
     """
-    J, bias = _point_kinematics(state, frame, error.center)
-    J_r, J_c = J[:3], J[3:]
-    Minv_J = state.solve_mass(J.T)
-    sigma_r = sqrt(max(np.linalg.eigvalsh(J_r @ Minv_J[:, :3])[-1], 0.0))  # |L^-1 J_r^T|
-    high = sqrt(max(np.linalg.eigvalsh(J_c @ Minv_J[:, 3:])[-1], 0.0))
-    rho = error.radius
-    a = (high + rho * sigma_r) ** 2
-    s = np.linalg.svd(J_c, compute_uv=False)[-1] - rho * np.linalg.norm(J_r, 2)
-    gravity = state.model.plant.gravity_field().gravity_vector()
-    e_c = J_c @ (state.Minv_B @ u + state.vdot_drift) + bias.translational() - gravity
-    alpha = J_r @ (state.Minv_B @ u + state.vdot_drift) + bias.rotational()
-    omega = J_r @ state.v
-    e = float(np.linalg.norm(e_c)) - rho * (float(np.linalg.norm(alpha)) + float(omega @ omega))
+    terms = _payload_load(state, error, frame, np.zeros((0, state.model.num_velocities)))
+    rho, a = error.radius, terms.a
+    s = np.linalg.svd(terms.J_c, compute_uv=False)[-1] - rho * np.linalg.norm(terms.J_r, 2)
+    vdot = state.Minv_B @ u + state.vdot_drift  # e_c and alpha at u, as the cones' terms
+    e_c = terms.J_c @ vdot + terms.bias_t - terms.gravity
+    alpha = terms.J_r @ vdot + terms.bias_r
+    e = float(np.linalg.norm(e_c)) - rho * (float(np.linalg.norm(alpha))
+                                            + float(terms.omega @ terms.omega))
     load = (1.0 - load_error) * max(s, 0.0) * max(e, 0.0)  # |tau_P| >= m / (1 + m a) load
     b = float(torque_bound)
     return b / (load - a * b) if load > a * b else np.inf

@@ -221,7 +221,7 @@ def test_gamma_bounds_g_s_error_under_the_velocity_noise_and_joins_the_bound():
                                 initial_bound=1.0, velocity_noise_bound=dv)
     rng = np.random.default_rng(6)
     for x in states(mb.plant, 3, seed=12):
-        gamma = observer._velocity_noise_in_g(x)
+        gamma = observer._terms(x)[5]
         g = observer.momentum_terms(x)[1]
         reached = np.zeros(7)
         for _ in range(60):
@@ -238,7 +238,7 @@ def test_gamma_bounds_g_s_error_under_the_velocity_noise_and_joins_the_bound():
                                         velocity_noise_bound=dv)
     alpha = 1.0 - np.exp(-50.0 * PERIOD)
     assert with_noise[0] == pytest.approx(plain[0], rel=1e-12)
-    assert with_noise[1] - plain[1] == pytest.approx(alpha * noisy._velocity_noise_in_g(x),
+    assert with_noise[1] - plain[1] == pytest.approx(alpha * noisy._terms(x)[5],
                                                      rel=1e-9)
 
 
@@ -259,8 +259,9 @@ def test_with_the_jumps_light_the_two_terms_keep_the_bound(monkeypatch):
     kept = outcome(*run(config, nominal_margins=False))
     assert kept["estimate_bound_failures"] == 0 and kept["mass_bound_end"] < 0.5
     monkeypatch.setattr(MomentumObserver, "_step_shift", lambda self, B, step: 0.0 * step)
-    monkeypatch.setattr(MomentumObserver, "_velocity_noise_in_g",
-                        lambda self, x: np.zeros(7))
+    kinetic = MomentumObserver._kinetic_terms  # dT/dq kept, Gamma zero
+    monkeypatch.setattr(MomentumObserver, "_kinetic_terms",
+                        lambda self, x: (kinetic(self, x)[0], np.zeros(7)))
     broken = outcome(*run(config, nominal_margins=False))
     assert broken["estimate_bound_failures"] > 50, broken["estimate_bound_failures"]
     assert broken["estimate_bound_slack"] < -0.05

@@ -34,7 +34,6 @@ model's, a one-sample delay by prediction, and the noise), or "estimator"
 payload and friction bounds).
 """
 
-import dataclasses
 import functools
 import time
 from dataclasses import dataclass
@@ -630,8 +629,7 @@ def _jumps_since(result, parts, t, since, masses):
     total = np.zeros((t.size, 7))
     for n in np.flatnonzero((u != held).any(axis=1)):
         state = model.state_at(x[n])
-        coef, E1, E2 = jump_terms(state, dataclasses.replace(jumps, mass_max=masses[n]), frame,
-                                  state.mass_matrix)
+        coef, E1, E2 = jump_terms(state, jumps.up_to(masses[n]), frame, state.mass_matrix)
         total[n] = jump_bound(coef, E1, E2, u[n] - held[n])
     return total
 

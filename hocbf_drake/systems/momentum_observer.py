@@ -122,7 +122,6 @@ set's largest payload stops paying for it once the estimate shows it. The
 output is then (r, E, mbar), 2 nv + 1 values.
 """
 
-import dataclasses
 from typing import Any
 
 import numpy as np
@@ -361,7 +360,7 @@ class MomentumObserver(LeafSystem):
         return self._terms(x)[:4]
 
     def _terms(self, x):
-        """`momentum_terms` and the PlantState at x."""
+        """`momentum_terms`, the PlantState at x and Gamma there (`_kinetic_terms`)."""
         model = self._model
         plant = model.plant
         ix = model._velocities
@@ -371,8 +370,8 @@ class MomentumObserver(LeafSystem):
         plant.CalcForceElementsContribution(context, self._forces)
         tau = plant.CalcGeneralizedForces(context, self._forces)[ix]
         B, tau0 = state.actuation()
-        return (M @ x[model.num_positions:], tau + self._kinetic_gradient(x) + tau0, M,
-                B, state)
+        gradient, gamma = self._kinetic_terms(x)
+        return M @ x[model.num_positions:], tau + gradient + tau0, M, B, state, gamma
 
     def _step_shift(self, B, step):
         """`(h / Delta) |B Delta u|` per joint (h / 2 from the positions; see the module):
@@ -382,39 +381,13 @@ class MomentumObserver(LeafSystem):
             return np.zeros(self._nv)
         return self._shift * np.abs(B @ step)
 
-    def _velocity_noise_in_g(self, x):
-        """Gamma (see the module) at x: the bound of g's error when v is off by <= dv
-        (zeros without velocity noise)."""
-        nv = self._nv
-        if not self._dv.any():
-            return np.zeros(nv)
-        model = self._model
-        plant, context = self._autodiff, self._autodiff_context
-        full = model.plant.GetPositionsAndVelocities(model.state_at(x).context())
-        nq = model.plant.num_positions()
-        seeds = np.zeros((full.size, 2 * nv))
-        seeds[model._positions, np.arange(model.num_positions)] = 1.0
-        seeds[nq + np.asarray(model._velocities), nv + np.arange(nv)] = 1.0
-        plant.SetPositionsAndVelocities(context, InitializeAutoDiff(full, seeds))
-        ix = model._velocities
-        M = plant.CalcMassMatrix(context)[np.ix_(ix, ix)]
-        plant.CalcForceElementsContribution(context, self._autodiff_forces)
-        forces = ExtractGradient(plant.CalcGeneralizedForces(context, self._autodiff_forces)[ix])
-        # dM[i, j, k] = d M_jk / d q_i; d (dT/dq_i) / dv_j = (dM/dq_i v)_j
-        dM = np.moveaxis(ExtractGradient(M.reshape(-1)).reshape(nv, nv, 2 * nv)[:, :, :nv],
-                         2, 0)
-        slope = forces[:, nv:] + dM @ x[model.num_positions:]
-        return np.abs(slope) @ self._dv + 0.5 * (np.abs(dM) @ self._dv) @ self._dv
-
     def _jump(self, state, M, step, mass):
         """J: per joint the bound on the torque error's jump at a control step `step` (0
         without `jumps`, and at the first control, NaN steps): robust.jump_terms with the
         joints as rows (w = M), the payload set's mass_max `mass` (mbar)."""
         if self._jumps is None or not np.isfinite(step).all():
             return np.zeros(self._nv)
-        jumps = self._jumps if mass == self._jumps.mass_max else dataclasses.replace(
-            self._jumps, mass_max=mass)
-        coef, E1, E2 = jump_terms(state, jumps, self._jump_frame, M)
+        coef, E1, E2 = jump_terms(state, self._jumps.up_to(mass), self._jump_frame, M)
         return jump_bound(coef, E1, E2, step)
 
     def _mass_bound(self, state, u, r, e, mass):
@@ -428,27 +401,43 @@ class MomentumObserver(LeafSystem):
         return [min(mass, payload_mass_bound(state, self._jumps, self._jump_frame, u, reach,
                                              self._load_error))]
 
-    def _kinetic_gradient(self, x):
-        """dT/dq at x, exact: one AutoDiffXd pass seeded on the model's q."""
-        model = self._model
+    def _kinetic_terms(self, x):
+        """(dT/dq, Gamma) at x, exact: one AutoDiffXd pass seeded on the model's q, and on
+        its v too under velocity noise for Gamma (see the module; zeros without noise)."""
+        model, nv = self._model, self._nv
         plant, context = self._autodiff, self._autodiff_context
+        noisy = bool(self._dv.any())
         full = model.plant.GetPositionsAndVelocities(model.state_at(x).context())
-        seeds = np.zeros((full.size, self._nv))
+        seeds = np.zeros((full.size, 2 * nv if noisy else nv))
         seeds[model._positions, np.arange(model.num_positions)] = 1.0
+        if noisy:
+            seeds[model.plant.num_positions() + np.asarray(model._velocities),
+                  nv + np.arange(nv)] = 1.0
         plant.SetPositionsAndVelocities(context, InitializeAutoDiff(full, seeds))
-        gradient = plant.CalcKineticEnergy(context).derivatives()
-        return gradient if gradient.size else np.zeros(self._nv)
+        gradient = plant.CalcKineticEnergy(context).derivatives()[:nv]
+        gradient = gradient if gradient.size else np.zeros(nv)
+        if not noisy:
+            return gradient, np.zeros(nv)
+        ix = model._velocities
+        M = plant.CalcMassMatrix(context)[np.ix_(ix, ix)]
+        plant.CalcForceElementsContribution(context, self._autodiff_forces)
+        forces = ExtractGradient(plant.CalcGeneralizedForces(context, self._autodiff_forces)[ix])
+        # dM[i, j, k] = d M_jk / d q_i; d (dT/dq_i) / dv_j = (dM/dq_i v)_j
+        dM = np.moveaxis(ExtractGradient(M.reshape(-1)).reshape(nv, nv, 2 * nv)[:, :, :nv],
+                         2, 0)
+        slope = forces[:, nv:] + dM @ x[model.num_positions:]
+        return gradient, np.abs(slope) @ self._dv + 0.5 * (np.abs(dM) @ self._dv) @ self._dv
 
     def _start(self, context, discrete_state):
         x = self._state_port.Eval(context)
-        p, g, M, _ = self.momentum_terms(x)
+        p, g, M, _, _, gamma = self._terms(x)
         nu, nv = self._model.num_controls, self._nv
         # the control before the first: none (NaN; E_0 bounds the error under the first)
         memory = [p, g, self._E0, np.full(nu, np.nan)]
         if self._positions:  # no pbar yet
             memory = [np.full(nv, np.nan), g, self._E0, np.full(nu, np.nan),
                       x[:self._model.num_positions], M.ravel()]
-        memory.append(self._velocity_noise_in_g(x))
+        memory.append(gamma)
         discrete_state.set_value(self._memory, np.concatenate(memory))
         discrete_state.set_value(self._estimate, self._initial_estimate())
 
@@ -476,9 +465,7 @@ class MomentumObserver(LeafSystem):
         p_prev, g_prev, e_prev = memory[:nv], memory[nv:2 * nv], memory[2 * nv:3 * nv]
         nu = self._model.num_controls
         u_before, gamma_prev = memory[3 * nv:3 * nv + nu], memory[3 * nv + nu:]
-        x = self._state_port.Eval(context)
-        p, g, M, B, state = self._terms(x)
-        gamma = self._velocity_noise_in_g(x)
+        p, g, M, B, state, gamma = self._terms(self._state_port.Eval(context))
         u = self._control_port.Eval(context)
         jump = self._jump(state, M, u - u_before, mass)  # at t_{k-1}: the window's start
         tau_hat = (p - p_prev) / dt - B @ u - 0.5 * (g_prev + g)
@@ -504,7 +491,7 @@ class MomentumObserver(LeafSystem):
         q_prev, M_prev = rest[:nq], rest[nq:nq + nv * nv].reshape(nv, nv)
         gamma_prev = rest[nq + nv * nv:]
         x = self._state_port.Eval(context)
-        _, g, M, B, state = self._terms(x)
+        _, g, M, B, state, gamma = self._terms(x)
         u = self._control_port.Eval(context)
         jump = self._jump(state, M, u - u_before, mass)
         pbar = 0.5 * (M_prev + M) @ (x[:nq] - q_prev) / dt  # the period's mean momentum
@@ -519,7 +506,7 @@ class MomentumObserver(LeafSystem):
                 + self._step_shift(B, u - u_before))
         noise = alpha * 4.0 * np.abs(M) @ self._dq / dt**2
         discrete_state.set_value(self._memory, np.concatenate(
-            [pbar, g, e, u, x[:nq], M.ravel(), self._velocity_noise_in_g(x)]))
+            [pbar, g, e, u, x[:nq], M.ravel(), gamma]))
         discrete_state.set_value(self._estimate, np.concatenate(
             [r, e + self._ahead + noise, self._mass_bound(state, u, r, e + noise, mass)]))
 
